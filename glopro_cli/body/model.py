@@ -1,0 +1,201 @@
+"""SMPL-format body models: loading (official SMPL ``.pkl``, ``.npz`` conversions, the project's
+open model) and the model's arrays as torch tensors.
+
+Keys (SMPL's): ``v_template (V,3)``, ``shapedirs (V,3,B)``, ``posedirs (V,3,207)``,
+``J_regressor (24,V)`` (dense or scipy sparse), ``weights (V,24)``, ``kintree_table (2,24)``,
+``f (F,3)``; optional ``extra_joint_vertex_ids (21,)`` (the open model stores its own).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import GloProError
+from ..paths import weights_dir
+from .joints import SMPL_EXTRA_JOINT_VERTEX_IDS, SMPL_PARENTS
+from .restricted_pickle import load_restricted
+from .state import N_BETAS
+
+DEFAULT_MODEL_NAME = "open_body_model.npz"
+REQUIRED_KEYS = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
+
+
+def default_model_path() -> Path:
+    return weights_dir() / DEFAULT_MODEL_NAME
+
+
+def sha256_of(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+@dataclass
+class BodyModel:
+    """A loaded SMPL-format model (numpy float64 arrays) with cached torch copies.
+
+    v_template (V,3) m; shapedirs (V,3,10); posedirs (V,3,207) or None when all zero;
+    J_regressor (24,V); weights (V,24); parents (24,) with -1 at the root; faces (F,3);
+    extra_vertex_ids (21,).
+    """
+
+    v_template: np.ndarray
+    shapedirs: np.ndarray
+    posedirs: np.ndarray | None
+    J_regressor: np.ndarray
+    weights: np.ndarray
+    parents: np.ndarray
+    faces: np.ndarray
+    extra_vertex_ids: np.ndarray
+    name: str = "body model"
+    sha256: str = ""
+    _torch: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_vertices(self) -> int:
+        return self.v_template.shape[0]
+
+    def tensors(self, dtype=torch.float32, device=None) -> dict[str, torch.Tensor]:
+        """The model's arrays as torch tensors of one dtype/device (cached), plus the constant
+        ``dJ_dbetas (24,3,10)`` (joint regressor applied to the shape directions) and ``subtree
+        (24,24)`` with ``subtree[j, k] = 1`` when joint k is j or one of its descendants."""
+        key = (dtype, str(device))
+        if key not in self._torch:
+            t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)  # noqa: E731
+            sub = np.zeros((24, 24))
+            for k in range(24):
+                j = k
+                while j >= 0:
+                    sub[j, k] = 1.0
+                    j = int(self.parents[j])
+            self._torch[key] = {
+                "v_template": t(self.v_template),
+                "shapedirs": t(self.shapedirs),
+                "posedirs": None if self.posedirs is None else t(self.posedirs),
+                "J_regressor": t(self.J_regressor),
+                "weights": t(self.weights),
+                "dJ_dbetas": t(np.einsum("jv,vcb->jcb", self.J_regressor, self.shapedirs)),
+                "subtree": t(sub),
+                "faces": torch.as_tensor(self.faces.astype(np.int64), device=device),
+                "extra_vertex_ids": torch.as_tensor(self.extra_vertex_ids, device=device),
+            }
+        return self._torch[key]
+
+    def info(self) -> dict:
+        return {
+            "name": self.name,
+            "sha256": self.sha256,
+            "vertices": int(self.n_vertices),
+            "faces": int(self.faces.shape[0]),
+            "joints": 24 + int(len(self.extra_vertex_ids)),
+            "kinematic_joints": 24,
+            "betas": int(self.shapedirs.shape[-1]),
+            "pose_blend_shapes": self.posedirs is not None,
+        }
+
+
+def _read_arrays(path: Path) -> dict:
+    suffix = path.suffix.lower()
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise GloProError(f"cannot read body model: {e.strerror}", path) from None
+    if suffix == ".npz":
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return {k: z[k] for k in z.files}
+        except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
+            raise GloProError(f"not a readable .npz body model ({e})", path) from None
+    if suffix == ".pkl":
+        try:
+            obj = load_restricted(data)
+        except Exception as e:  # the restricted unpickler or a corrupt stream
+            raise GloProError(f"not a loadable SMPL pickle ({e})", path) from None
+        if not isinstance(obj, dict):
+            raise GloProError("an SMPL pickle must hold a dict of arrays", path)
+        return obj
+    raise GloProError(f"unknown body model format '{suffix}' (expected .pkl or .npz)", path)
+
+
+def _dense(a) -> np.ndarray:
+    if hasattr(a, "toarray"):
+        return np.asarray(a.toarray(), dtype=np.float64)
+    return np.asarray(a, dtype=np.float64)
+
+
+def load_body_model(path: str | Path | None = None) -> BodyModel:
+    """Load an SMPL-format model; ``None`` loads the shipped open model.
+
+    Raises GloProError (one line, naming the file) for missing, corrupt, hostile or
+    malformed files.
+    """
+    path = Path(path) if path is not None else default_model_path()
+    if not path.is_file():
+        raise GloProError("body model file not found", path)
+    raw = _read_arrays(path)
+    missing = [k for k in REQUIRED_KEYS if k not in raw]
+    if missing:
+        raise GloProError(f"body model lacks the keys {', '.join(missing)}", path)
+    try:
+        v_template = _dense(raw["v_template"])
+        V = v_template.shape[0]
+        shapedirs = _dense(raw["shapedirs"])
+        if shapedirs.ndim != 3 or shapedirs.shape[:2] != (V, 3) or shapedirs.shape[2] < N_BETAS:
+            raise ValueError(f"shapedirs must be ({V}, 3, >= {N_BETAS}), got {shapedirs.shape}")
+        shapedirs = shapedirs[:, :, :N_BETAS]
+        posedirs = None
+        if "posedirs" in raw:
+            posedirs = _dense(raw["posedirs"])
+            if posedirs.shape != (V, 3, 207):
+                raise ValueError(f"posedirs must be ({V}, 3, 207), got {posedirs.shape}")
+            if not np.any(posedirs):
+                posedirs = None
+        J_regressor = _dense(raw["J_regressor"])
+        weights = _dense(raw["weights"])
+        kintree = np.asarray(raw["kintree_table"]).astype(np.int64)
+        faces = np.asarray(raw["f"]).astype(np.int64)
+        if v_template.shape != (V, 3):
+            raise ValueError(f"v_template must be (V, 3), got {v_template.shape}")
+        if J_regressor.shape != (24, V):
+            raise ValueError(f"J_regressor must be (24, {V}), got {J_regressor.shape}")
+        if weights.shape != (V, 24):
+            raise ValueError(f"weights must be ({V}, 24), got {weights.shape}")
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= V:
+            raise ValueError("faces must be (F, 3) vertex indices")
+        parents = kintree[0].copy()
+        parents[parents > 23] = -1  # SMPL stores the root's parent as uint32 max
+        if tuple(parents.tolist()) != SMPL_PARENTS:
+            raise ValueError("kintree_table is not SMPL's 24-joint tree")
+        if "extra_joint_vertex_ids" in raw:
+            extra = np.asarray(raw["extra_joint_vertex_ids"]).astype(np.int64)
+        elif V == 6890:
+            extra = np.asarray(SMPL_EXTRA_JOINT_VERTEX_IDS, dtype=np.int64)
+        else:
+            raise ValueError("no extra_joint_vertex_ids and not the SMPL topology (6890 vertices)")
+        if extra.shape != (21,) or extra.min() < 0 or extra.max() >= V:
+            raise ValueError("extra_joint_vertex_ids must be 21 vertex indices")
+        arrays = (v_template, shapedirs, J_regressor, weights)
+        if not all(np.isfinite(a).all() for a in arrays):
+            raise ValueError("non-finite numbers in the model arrays")
+    except (ValueError, TypeError, IndexError, AttributeError) as e:
+        raise GloProError(f"malformed body model: {e}", path) from None
+    return BodyModel(
+        v_template=v_template,
+        shapedirs=shapedirs,
+        posedirs=posedirs,
+        J_regressor=J_regressor,
+        weights=weights,
+        parents=parents,
+        faces=faces,
+        extra_vertex_ids=extra,
+        name=path.name,
+        sha256=sha256_of(path),
+    )
