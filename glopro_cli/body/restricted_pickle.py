@@ -32,8 +32,7 @@ class ChumpyStub:
 class SparseStub:
     """Stands in for a scipy.sparse matrix; rebuilt from its arrays by :func:`_plain`."""
 
-    def __init__(self, fmt: str):
-        self.fmt = fmt
+    fmt = "csc"
 
     def __setstate__(self, state: Any) -> None:
         if not isinstance(state, dict):
@@ -43,9 +42,9 @@ class SparseStub:
 
 def _sparse_class(fmt: str):
     class _Sparse(SparseStub):
-        def __init__(self):
-            super().__init__(fmt)
+        pass
 
+    _Sparse.fmt = fmt
     _Sparse.__name__ = f"SparseStub_{fmt}"
     return _Sparse
 
@@ -80,6 +79,13 @@ def _newobj(cls, *args):
     return cls.__new__(cls)
 
 
+def _codecs_encode(text, encoding="utf-8"):
+    # Python 3 writes bytes into protocol-2 pickles as _codecs.encode(str, "latin1")
+    if not isinstance(text, str) or encoding not in ("latin1", "latin-1"):
+        raise RefusedPickle("_codecs.encode other than str -> latin1 bytes")
+    return text.encode("latin1")
+
+
 def _dtype(*args):
     return np.dtype(*args)
 
@@ -94,6 +100,7 @@ _ALLOWED_GLOBALS = {
     ("copy_reg", "_reconstructor"): _reconstructor,
     ("copyreg", "_reconstructor"): _reconstructor,
     ("copyreg", "__newobj__"): _newobj,
+    ("_codecs", "encode"): _codecs_encode,
     ("__builtin__", "object"): object,
     ("builtins", "object"): object,
 }

@@ -1,0 +1,1 @@
+"""Input and output: atomic file writing, state JSON, meshes (PLY)."""

@@ -1,0 +1,34 @@
+"""Write files so that nothing half-written ever sits under the final name."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+from ..errors import GloProError
+
+
+@contextlib.contextmanager
+def atomic_path(final: str | Path):
+    """Yield a temporary path beside ``final``; rename it to ``final`` only if the block succeeds."""
+    final = Path(final)
+    parent = final.parent if str(final.parent) else Path(".")
+    if not parent.is_dir():
+        raise GloProError("output folder does not exist", parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".part", dir=parent)
+    except OSError as e:
+        raise GloProError(f"cannot write here: {e.strerror}", parent) from None
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.replace(tmp, final)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise GloProError(f"cannot write output: {e.strerror}", final) from None
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

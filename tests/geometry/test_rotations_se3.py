@@ -1,0 +1,63 @@
+import numpy as np
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from glopro_cli.geometry import se3
+from glopro_cli.geometry.rotations import (
+    quat_boxminus,
+    quat_boxplus,
+    quat_normalize,
+    quat_to_rotmat,
+    rotvec_to_quat,
+    skew,
+)
+
+finite = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
+vec3 = arrays(np.float64, 3, elements=finite)
+quat = arrays(np.float64, 4, elements=st.floats(-1, 1, allow_nan=False)).filter(
+    lambda q: np.linalg.norm(q) > 0.1
+)
+
+
+@given(q=quat, d=vec3)
+@settings(max_examples=200, deadline=None)
+def test_quat_boxminus_inverts_boxplus(q, d):
+    d = torch.tensor(d)
+    if d.norm() >= np.pi - 1e-3:  # beyond the shortest arc the rotation vector is not unique
+        d = d / d.norm() * (np.pi - 0.1)
+    q = quat_normalize(torch.tensor(q))
+    back = quat_boxminus(quat_boxplus(q, d), q)
+    assert torch.allclose(back, d, atol=1e-7)
+
+
+def test_boxplus_is_a_left_perturbation():
+    """Exp(dphi) ⊗ q: the perturbation rotates in the outer (parent) frame."""
+    q = rotvec_to_quat(torch.tensor([0.3, -0.2, 0.5], dtype=torch.float64))
+    d = torch.tensor([0.1, 0.05, -0.2], dtype=torch.float64)
+    R = quat_to_rotmat(quat_boxplus(q, d))
+    expected = quat_to_rotmat(rotvec_to_quat(d)) @ quat_to_rotmat(q)
+    assert torch.allclose(R, expected, atol=1e-12)
+
+
+def test_skew_is_the_cross_product():
+    a, b = torch.randn(5, 3, dtype=torch.float64), torch.randn(5, 3, dtype=torch.float64)
+    assert torch.allclose((skew(a) @ b[..., None])[..., 0], torch.linalg.cross(a, b))
+
+
+@given(q=quat, t=vec3, p=arrays(np.float64, (4, 3), elements=finite))
+@settings(max_examples=100, deadline=None)
+def test_se3_inverse_undoes_apply(q, t, p):
+    T = se3.from_quat_trans(torch.tensor(q), torch.tensor(t))
+    p = torch.tensor(p)
+    assert torch.allclose(se3.apply(se3.inverse(T), se3.apply(T, p)), p, atol=1e-9)
+    assert torch.allclose(se3.compose(T, se3.inverse(T)), torch.eye(4, dtype=T.dtype), atol=1e-9)
+
+
+def test_se3_quat_trans_round_trip():
+    q = quat_normalize(torch.tensor([0.1, 0.7, -0.2, 0.6], dtype=torch.float64))
+    t = torch.tensor([1.0, -2.0, 0.5], dtype=torch.float64)
+    q2, t2 = se3.to_quat_trans(se3.from_quat_trans(q, t))
+    assert torch.allclose(t2, t)
+    assert torch.allclose(q2 * torch.sign(q2[3]), q * torch.sign(q[3]), atol=1e-12)
