@@ -37,6 +37,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
+    torch.set_flush_denormal(True)  # as the CLI does: denormals slow CPU kernels badly
     torch.manual_seed(0)
     model = load_body_model()
     B = args.batch

@@ -90,6 +90,8 @@ PELVIS_POSITION = np.array([0.0, -0.22, 0.03])  # where every sample's pelvis is
 N_VERTS_TARGET = 6890
 N_BETAS = 10
 N_POSEDIRS = 207
+SPINE_CENTRING = 0.5  # 0 = anny's vertebral heads, 1 = torso cross-section centre
+JREG_SPREAD = 0.005  # strength of the J_regressor's pull towards uniform weights
 
 # anny (Z up, facing -Y, +X = subject's left)  ->  SMPL (Y up, facing +Z, +X = left).
 # A proper rotation (det = +1), so face orientation is preserved.
@@ -184,25 +186,48 @@ def apply_h(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.einsum("...ij,...j->...i", T[..., :3, :3], p) + T[..., :3, 3]
 
 
+def axis_angle_fraction(R: np.ndarray, fraction: float) -> np.ndarray:
+    """Batched rotation with the same axis as R and `fraction` of its angle."""
+    from scipy.spatial.transform import Rotation
+
+    rv = Rotation.from_matrix(R).as_rotvec()
+    return Rotation.from_rotvec(rv * fraction).as_matrix()
+
+
+# Share of the arm's elevation (A-pose -> T-pose) given to the clavicle, the rest to
+# the shoulder: raising an arm sideways also elevates the shoulder girdle; without it
+# the T-posed shoulders droop well below SMPL's.
+CLAVICLE_SHARE = 0.35
+
+
 def tpose_transforms(heads: np.ndarray, labels, parents) -> np.ndarray:
     """World bone transforms (B, nbones, 4, 4), in anny's frame, that turn anny's
     A-shaped rest pose into an SMPL-like T-pose.
 
-    Each "driver" bone gets a rotation about its own (already posed) head that aligns
-    the direction to a reference descendant with a target direction; descendants
-    inherit it.  Legs: the hip->ankle line is brought in so that the ankle sits at 0.8x
-    the hip's lateral offset (SMPL-like, legs slightly apart).  Arms: upper arm
-    (shoulder->elbow), forearm (elbow->wrist) and hand (wrist->middle knuckle) all
-    point straight sideways.
+    Each "driver" bone gets a rotation about its own (already posed) head; the
+    rotation aligns the direction between two reference bone heads with a target
+    direction (or a share of that rotation), and the bone's descendants inherit it.
+    Legs: the hip->ankle line is brought in so that the ankle sits at 0.8x the hip's
+    lateral offset (SMPL-like, legs slightly apart).  Arms: the clavicle takes
+    CLAVICLE_SHARE of the elevation, then the upper arm (shoulder->elbow), forearm
+    (elbow->wrist) and hand (wrist->middle knuckle) are made to point straight
+    sideways.
     """
     idx = {n: i for i, n in enumerate(labels)}
     B, nb = heads.shape[:2]
+    # driver bone -> (direction start bone, direction end bone, kind, side sign, share)
     drivers = {}
     for s, sign in (("L", 1.0), ("R", -1.0)):
-        drivers[idx[f"upperleg01.{s}"]] = (idx[f"foot.{s}"], "leg", sign)
-        drivers[idx[f"upperarm01.{s}"]] = (idx[f"lowerarm01.{s}"], "arm", sign)
-        drivers[idx[f"lowerarm01.{s}"]] = (idx[f"wrist.{s}"], "arm", sign)
-        drivers[idx[f"wrist.{s}"]] = (idx[f"finger3-1.{s}"], "arm", sign)
+        drivers[idx[f"upperleg01.{s}"]] = (idx[f"upperleg01.{s}"], idx[f"foot.{s}"],
+                                           "leg", sign, 1.0)
+        drivers[idx[f"clavicle.{s}"]] = (idx[f"upperarm01.{s}"], idx[f"lowerarm01.{s}"],
+                                         "arm", sign, CLAVICLE_SHARE)
+        drivers[idx[f"upperarm01.{s}"]] = (idx[f"upperarm01.{s}"], idx[f"lowerarm01.{s}"],
+                                           "arm", sign, 1.0)
+        drivers[idx[f"lowerarm01.{s}"]] = (idx[f"lowerarm01.{s}"], idx[f"wrist.{s}"],
+                                           "arm", sign, 1.0)
+        drivers[idx[f"wrist.{s}"]] = (idx[f"wrist.{s}"], idx[f"finger3-1.{s}"],
+                                      "arm", sign, 1.0)
     T = np.tile(np.eye(4), (B, nb, 1, 1))
     for b in range(nb):
         p = parents[b]
@@ -210,21 +235,23 @@ def tpose_transforms(heads: np.ndarray, labels, parents) -> np.ndarray:
             T[:, b] = T[:, p]
         if b not in drivers:
             continue
-        child, kind, sign = drivers[b]
-        hp = apply_h(T[:, b], heads[:, b])
-        cp = apply_h(T[:, b], heads[:, child])
-        d = cp - hp
+        start, end, kind, sign, share = drivers[b]
+        pivot = apply_h(T[:, b], heads[:, b])
+        a = apply_h(T[:, b], heads[:, start])
+        d = apply_h(T[:, b], heads[:, end]) - a
         if kind == "arm":
             target = np.tile(np.array([sign, 0.0, 0.0]), (B, 1))
         else:  # leg: keep front/back and length, set the lateral offset
             length = np.linalg.norm(d, axis=-1)
-            dx = 0.8 * hp[:, 0] - hp[:, 0]
+            dx = 0.8 * a[:, 0] - a[:, 0]
             dz = -np.sqrt(np.maximum(length ** 2 - dx ** 2 - d[:, 1] ** 2, 1e-12))
             target = np.stack([dx, d[:, 1], dz], axis=-1)
         R = rotation_between(d, target)
+        if share != 1.0:
+            R = axis_angle_fraction(R, share)
         G = np.tile(np.eye(4), (B, 1, 1))
         G[:, :3, :3] = R
-        G[:, :3, 3] = hp - np.einsum("bij,bj->bi", R, hp)
+        G[:, :3, 3] = pivot - np.einsum("bij,bj->bi", R, pivot)
         T[:, b] = G @ T[:, b]
     return T
 
@@ -458,43 +485,71 @@ def main(argv=None):
             raise RuntimeError(f"ring too small for {bone_names}")
         return sel
 
-    s_rel = (stature / REF_STATURE)[:, None]
-    # hips: anny's upperleg heads, moved medially (x scaled) and down (stature-scaled
-    # offset) so that the training-mean hip lands where SMPL puts it.
+    # Conventions where anny's bone heads and SMPL's joints differ (hips, pelvis,
+    # knees): the corrections are calibrated once on the training mean (in fractions
+    # of stature, floor-relative, as in the reference) and then expressed with *local*
+    # quantities (hip width, thigh and shin lengths) so that a regressor built from
+    # nearby vertices can track them across shapes.
     hipL, hipR = H("upperleg01.L"), H("upperleg01.R")
+    kneeL, kneeR = H("lowerleg01.L"), H("lowerleg01.R")
+    ankL, ankR = H("foot.L"), H("foot.R")
+
+    def mean_h_frac(yl, yr):
+        return np.mean(((yl[tr] + yr[tr]) / 2 - floor[tr]) / stature[tr])
+
+    def ref_h_frac(jl, jr):
+        return (0.5 * (REF_JOINTS[jl, 1] + REF_JOINTS[jr, 1]) - REF_FLOOR) / REF_STATURE
+
+    # hips: anny's upperleg heads, moved medially (x scaled) and down along the thigh
     hip_x_frac = np.mean((hipL[tr, 0] - hipR[tr, 0]) / 2 / stature[tr])
     ref_hip_x_frac = (REF_JOINTS[1, 0] - REF_JOINTS[2, 0]) / 2 / REF_STATURE
     kx_hip = ref_hip_x_frac / hip_x_frac
-    hip_h_frac = np.mean(((hipL[tr, 1] + hipR[tr, 1]) / 2 - floor[tr]) / stature[tr])
-    ref_hip_h_frac = (REF_JOINTS[1, 1] - REF_FLOOR) / REF_STATURE
-    dy_hip = ref_hip_h_frac - hip_h_frac
+    thigh = 0.5 * ((hipL - kneeL)[:, 1] + (hipR - kneeR)[:, 1])  # vertical thigh length
+    shin = 0.5 * ((kneeL - ankL)[:, 1] + (kneeR - ankR)[:, 1])
+    dy_hip = ref_h_frac(1, 2) - mean_h_frac(hipL[:, 1], hipR[:, 1])  # x stature
+    c_hip = dy_hip * np.mean(stature[tr]) / np.mean(thigh[tr])  # x thigh length
     for j, hh in ((1, hipL), (2, hipR)):
         targets[:, j, 0] = kx_hip * hh[:, 0]
-        targets[:, j, 1] = hh[:, 1] + dy_hip * stature
+        targets[:, j, 1] = hh[:, 1] + c_hip * thigh
         targets[:, j, 2] = hh[:, 2]
-    # pelvis: between the hips, raised by SMPL's pelvis-hip offset (stature-scaled)
+    # pelvis: between the hips, raised by SMPL's pelvis-hip offset, scaled with the
+    # thigh length
     ref_pelvis_off = REF_JOINTS[0] - 0.5 * (REF_JOINTS[1] + REF_JOINTS[2])
-    targets[:, 0] = 0.5 * (targets[:, 1] + targets[:, 2]) + ref_pelvis_off * s_rel
+    pelvis_scale = (np.mean(stature[tr]) / REF_STATURE) * thigh / np.mean(thigh[tr])
+    targets[:, 0] = 0.5 * (targets[:, 1] + targets[:, 2]) + ref_pelvis_off * pelvis_scale[:, None]
     targets[:, 0, 0] = 0.0
 
-    # knees: stature-scaled height offset from anny's knee head, centred in the leg
+    # knees: the centroid of a ring of leg vertices taken, on the training mean, at the
+    # calibrated knee height (anny's knee head moved along the shin).  The same ring
+    # then follows each sample's own knee surface.  (anny's bone heads come from
+    # MakeHuman helper geometry that is not part of the skin, and its knee head does
+    # not follow the knee's skin closely enough to be regressed from it.)
     rings = {}
-    kneeL, kneeR = H("lowerleg01.L"), H("lowerleg01.R")
-    knee_h_frac = np.mean(((kneeL[tr, 1] + kneeR[tr, 1]) / 2 - floor[tr]) / stature[tr])
-    ref_knee_h_frac = (0.5 * (REF_JOINTS[4, 1] + REF_JOINTS[5, 1]) - REF_FLOOR) / REF_STATURE
-    dy_knee = ref_knee_h_frac - knee_h_frac
+    dy_knee = ref_h_frac(4, 5) - mean_h_frac(kneeL[:, 1], kneeR[:, 1])
+    c_knee = dy_knee * np.mean(stature[tr]) / np.mean(shin[tr])
     for j, s, kh in ((4, "L", kneeL), (5, "R", kneeR)):
-        y = kh[:, 1] + dy_knee * stature
+        y = kh[:, 1] + c_knee * shin
         sel = ring([f"upperleg02.{s}", f"lowerleg01.{s}", f"upperleg01.{s}",
                     f"lowerleg02.{s}"], 1, y[tr].mean(), 0.012)
         rings[SMPL_JOINTS[j]] = sel
-        c = posed[:, sel].mean(1)
-        targets[:, j] = np.stack([c[:, 0], y, c[:, 2]], 1)
+        targets[:, j] = posed[:, sel].mean(1)
 
     # ankles / feet / spine / neck / head: anny bone heads
-    for j, name in ((7, "foot.L"), (8, "foot.R"), (3, "spine03"), (6, "spine02"),
-                    (9, "spine01"), (12, "neck01"), (15, "head")):
+    for j, name in ((7, "foot.L"), (8, "foot.R"), (12, "neck01"), (15, "head")):
         targets[:, j] = H(name)
+    # spine: anny's vertebral heads lie close to the back; SMPL's spine joints sit
+    # further inside the torso, so keep anny's heights and move them forward, half way
+    # to the torso cross-section's centroid (vertices not skinned to limbs).
+    torso_bones = [labels[b] for b in range(nb) if b2j[b] in (0, 3, 6, 9, 12, 13, 14)]
+    for j, name in ((3, "spine03"), (6, "spine02"), (9, "spine01")):
+        hb = H(name)
+        sel = ring(torso_bones, 1, mean_heads[bidx[name], 1], 0.012,
+                   box=(np.array([0.0, mean_heads[bidx[name], 1], 0.0]),
+                        np.array([0.25, 1.0, 0.3])))
+        rings[SMPL_JOINTS[j]] = sel
+        c = posed[:, sel].mean(1)
+        z = (1.0 - SPINE_CENTRING) * hb[:, 2] + SPINE_CENTRING * c[:, 2]
+        targets[:, j] = np.stack([np.zeros(n_total), hb[:, 1], z], 1)
     for j, s in ((10, "L"), (11, "R")):
         targets[:, j] = np.mean([H(f"toe{k}-1.{s}") for k in range(1, 6)], axis=0)
     # collars: between the clavicle and shoulder01 heads
@@ -591,21 +646,40 @@ def main(argv=None):
     J_regressor = np.zeros((24, nv))
     fit_err = np.zeros(24)
     n_support = np.zeros(24, dtype=int)
+    Xtr_v = X[tr]
     for j in range(24):
         d0, _ = kdt.query(mean_targets[j])
         radius = max(1.5 * d0, d0 + 0.03)
-        cand = np.array(kdt.query_ball_point(mean_targets[j], radius), dtype=np.int64)
-        A = X[tr][:, cand, :].transpose(0, 2, 1).reshape(-1, len(cand))  # (3N, K)
         b = targets[tr, j, :].reshape(-1)
-        lam = 10.0 * np.sqrt(len(tr))  # soft sum-to-one constraint
-        A2 = np.vstack([A, lam * np.ones((1, len(cand)))])
-        b2 = np.concatenate([b, [lam]])
-        w, _ = nnls(A2, b2, maxiter=50 * len(cand))
-        w[w < 1e-6] = 0.0
-        w /= w.sum()
+        best = None
+        for _attempt in range(6):
+            # candidate vertices: a ball around the joint, grown until it encloses it
+            cand = np.array(kdt.query_ball_point(mean_targets[j], radius), dtype=np.int64)
+            K = len(cand)
+            A = Xtr_v[:, cand, :].transpose(0, 2, 1).reshape(-1, K)  # (3N, K)
+            lam = 10.0 * np.sqrt(len(tr))  # soft sum-to-one constraint
+            # mild pull towards uniform weights, which spreads the support over more
+            # vertices (smoother, less sensitive to any single vertex)
+            alpha = JREG_SPREAD * np.sqrt(len(tr))
+            # normal equations of the stacked system [A; lam 1^T; alpha I] w = [b; lam;
+            # alpha/K], reduced to an equivalent K x K NNLS problem via Cholesky
+            # (same minimiser, much smaller than the 3N x K system)
+            G = A.T @ A + lam ** 2 + alpha ** 2 * np.eye(K)
+            g = A.T @ b + lam ** 2 + alpha ** 2 / K
+            Lc = np.linalg.cholesky(G)
+            w, _ = nnls(Lc.T, np.linalg.solve(Lc, g), maxiter=50 * K)
+            w[w < 1e-5] = 0.0
+            w /= w.sum()
+            pred = np.einsum("k,nkc->nc", w, Xtr_v[:, cand, :])
+            err_j = np.linalg.norm(pred - targets[tr, j], axis=1).mean()
+            if best is None or err_j < best[0] - 2e-4:  # keep the best (smallest) ball
+                best = (err_j, cand, w)
+            if err_j < 2e-3:
+                break
+            radius *= 1.25
+        err_j, cand, w = best
         J_regressor[j, cand] = w
-        pred = np.einsum("k,nkc->nc", w, X[tr][:, cand, :])
-        fit_err[j] = np.linalg.norm(pred - targets[tr, j], axis=1).mean()
+        fit_err[j] = err_j
         n_support[j] = int((w > 0).sum())
     log(f"J_regressor: support {n_support.min()}-{n_support.max()} vertices/joint, "
         f"mean fit error {fit_err.mean() * 1e3:.2f} mm (max joint {fit_err.max() * 1e3:.2f})")
@@ -709,7 +783,11 @@ def main(argv=None):
         "j_regressor_heldout_error_mm": ho_joint_mm,
         "joint_convention": {"hip_x_scale": float(kx_hip),
                              "hip_dy_frac_of_stature": float(dy_hip),
-                             "knee_dy_frac_of_stature": float(dy_knee)},
+                             "hip_dy_frac_of_thigh": float(c_hip),
+                             "knee_dy_frac_of_stature": float(dy_knee),
+                             "knee_dy_frac_of_shin": float(c_knee),
+                             "clavicle_share_of_arm_elevation": CLAVICLE_SHARE,
+                             "spine_centring": SPINE_CENTRING},
         "joint_distance_vs_reference_cm_normalised": dist_norm,
         "joint_distance_vs_reference_cm_absolute": dist_abs,
         "joint_distance_vs_reference_cm_normalised_all": dist_all_norm,

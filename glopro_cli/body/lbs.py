@@ -23,12 +23,12 @@ from .state import BodyState
 class Chain:
     """The posed skeleton and the terms that skinning and the Jacobians share.
 
-    v_shaped (B,V,3) rest vertices after the shape blend; J_rest (B,24,3) regressed rest joints;
+    betas (B,10); J_rest (B,24,3) regressed rest joints;
     rotmats (B,24,3,3) local rotations (root q_CH first); R_world (B,24,3,3) joint rotations in C;
     joints24 (B,24,3) posed joints in C; t (B,24,3) skinning translations ``p_k − R_k J_k``.
     """
 
-    v_shaped: torch.Tensor
+    betas: torch.Tensor
     J_rest: torch.Tensor
     rotmats: torch.Tensor
     R_world: torch.Tensor
@@ -39,29 +39,37 @@ class Chain:
 def pose_chain(model: BodyModel, state: BodyState) -> Chain:
     """Shape blend, joint regression and the kinematic chain for a batch of states (B,...)."""
     m = model.tensors(state.betas.dtype, state.betas.device)
-    # Shape blend: v_shaped = T + S β
-    v_shaped = m["v_template"] + torch.einsum("vcb,nb->nvc", m["shapedirs"], state.betas)
-    # Joint regression from the shaped rest mesh
-    J_rest = torch.einsum("jv,nvc->njc", m["J_regressor"], v_shaped)
+    # Joint regression from the shaped rest mesh, J = R (T + S β), with R T and R S precomputed
+    J_rest = m["J_template"] + torch.einsum("jcb,nb->njc", m["dJ_dbetas"], state.betas)
     rotmats = quat_to_rotmat(torch.cat([state.q_CH[:, None], state.theta], 1))
 
-    # Kinematic chain: root at r_CH, joint k at p_parent + R_parent (J_k − J_parent)
-    R_world = [rotmats[:, 0]]
-    p = [state.r_CH]
-    for k in range(1, 24):
-        par = int(model.parents[k])
-        R_world.append(R_world[par] @ rotmats[:, k])
-        p.append(p[par] + (R_world[par] @ (J_rest[:, k] - J_rest[:, par])[..., None])[..., 0])
-    R_world = torch.stack(R_world, 1)
-    joints24 = torch.stack(p, 1)
+    # Kinematic chain: root at r_CH, joint k at p_parent + R_parent (J_k − J_parent),
+    # evaluated one tree level at a time (all joints of a level share the work)
+    B = state.betas.shape[0]
+    R_world = rotmats.new_empty(B, 24, 3, 3)
+    joints24 = rotmats.new_empty(B, 24, 3)
+    R_world[:, 0] = rotmats[:, 0]
+    joints24[:, 0] = state.r_CH
+    for ix, par in m["levels"]:
+        R_par = R_world[:, par]
+        R_world[:, ix] = R_par @ rotmats[:, ix]
+        joints24[:, ix] = joints24[:, par] + (R_par @ (J_rest[:, ix] - J_rest[:, par])[..., None])[..., 0]
     t = joints24 - (R_world @ J_rest[..., None])[..., 0]
-    return Chain(v_shaped, J_rest, rotmats, R_world, joints24, t)
+    return Chain(state.betas, J_rest, rotmats, R_world, joints24, t)
+
+
+def shape_blend(model: BodyModel, chain: Chain, ids: torch.Tensor | None = None) -> torch.Tensor:
+    """Rest vertices after the shape blend, ``T + S β`` (B,P,3), for all vertices or ``ids``."""
+    m = model.tensors(chain.t.dtype, chain.t.device)
+    T = m["v_template"] if ids is None else m["v_template"][ids]
+    S = m["shapedirs"] if ids is None else m["shapedirs"][ids]
+    return T + torch.einsum("vcb,nb->nvc", S, chain.betas)
 
 
 def pose_blend(model: BodyModel, chain: Chain, ids: torch.Tensor | None = None) -> torch.Tensor:
     """Rest vertices (B,P,3) after shape and pose blend: ``v_shaped + P · vec(R(θ) − I)``."""
     m = model.tensors(chain.t.dtype, chain.t.device)
-    v = chain.v_shaped if ids is None else chain.v_shaped[:, ids]
+    v = shape_blend(model, chain, ids)
     if m["posedirs"] is None:
         return v
     eye = torch.eye(3, dtype=chain.t.dtype, device=chain.t.device)

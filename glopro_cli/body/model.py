@@ -65,7 +65,8 @@ class BodyModel:
 
     def tensors(self, dtype=torch.float32, device=None) -> dict[str, torch.Tensor]:
         """The model's arrays as torch tensors of one dtype/device (cached), plus the constant
-        ``dJ_dbetas (24,3,10)`` (joint regressor applied to the shape directions) and ``subtree
+        ``J_template (24,3)`` and ``dJ_dbetas (24,3,10)`` (the joint regressor applied to the
+        template and the shape directions, so rest joints need no full shape blend) and ``subtree
         (24,24)`` with ``subtree[j, k] = 1`` when joint k is j or one of its descendants."""
         key = (dtype, str(device))
         if key not in self._torch:
@@ -76,12 +77,22 @@ class BodyModel:
                 while j >= 0:
                     sub[j, k] = 1.0
                     j = int(self.parents[j])
+            depth = np.zeros(24, dtype=np.int64)
+            for k in range(1, 24):
+                depth[k] = depth[self.parents[k]] + 1
+            levels = [np.nonzero(depth == d)[0] for d in range(1, depth.max() + 1)]
             self._torch[key] = {
+                # joints grouped by tree depth, so the kinematic chain runs level by level
+                "levels": [
+                    (torch.as_tensor(ix, device=device), torch.as_tensor(self.parents[ix], device=device))
+                    for ix in levels
+                ],
                 "v_template": t(self.v_template),
                 "shapedirs": t(self.shapedirs),
                 "posedirs": None if self.posedirs is None else t(self.posedirs),
                 "J_regressor": t(self.J_regressor),
                 "weights": t(self.weights),
+                "J_template": t(self.J_regressor @ self.v_template),
                 "dJ_dbetas": t(np.einsum("jv,vcb->jcb", self.J_regressor, self.shapedirs)),
                 "subtree": t(sub),
                 "faces": torch.as_tensor(self.faces.astype(np.int64), device=device),

@@ -69,3 +69,26 @@ def test_2d_propagation_is_the_projected_3d_gaussian(open_model):
     mean3, _ = propagate_joints(open_model, s, var)
     assert torch.allclose(mean2, project(mean3, K))
     assert torch.all(torch.linalg.eigvalsh(cov2) > 0)
+
+
+@pytest.mark.parametrize("posedirs", [False, True])
+def test_quadratic_form_covariance_equals_the_jacobian_product(posedirs, tmp_path):
+    """The fast covariance path (no 85-column Jacobian) gives exactly J diag(σ²) Jᵀ."""
+    import numpy as np
+
+    from glopro_cli.body import propagation as P
+    from glopro_cli.body.model import load_body_model
+
+    from helpers import make_random_model_arrays
+
+    path = tmp_path / "m.npz"
+    np.savez(path, **make_random_model_arrays(posedirs=posedirs))
+    model = load_body_model(path)
+    s = random_state(2, seed=9)
+    var = torch.rand(2, 85, dtype=torch.float64) * 1e-3
+    chain = pose_chain(model, s)
+    for pts in (P.vertex_points(model, chain), P.joints45_points(model, chain)):
+        mean, cov = P.propagate_points(model, chain, pts, var)
+        ref = P.covariances(P.jacobian(model, chain, pts), var)
+        assert torch.allclose(cov, ref, atol=1e-14, rtol=1e-10)
+    assert torch.allclose(P.propagate_points(model, chain, P.vertex_points(model, chain), var)[0], skin(model, s).vertices)
