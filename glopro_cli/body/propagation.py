@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import torch
 
 from ..geometry.camera import project_gaussian
+from ..geometry.rotations import skew
 from .lbs import Chain, pose_blend, pose_chain, joints45, skin
 from .model import BodyModel
 from .state import ERR_DIM, BodyState, ErrSlices, split_err
@@ -41,21 +42,24 @@ _FULL_FROM_SYM = (0, 3, 4, 3, 1, 5, 4, 5, 2)
 @dataclass
 class Points:
     """Points to propagate. W (P,24) skinning weights; v_rest (B,P,3) rest positions after shape
-    and pose blend; dv_dbetas (P,3,10) how the rest positions move with β; has_pose_blend tells
-    whether the rest positions depend on θ (models with posedirs)."""
+    and pose blend; dv_dbetas (P,3,10) how the rest positions move with β; posedirs (P,3,207)
+    how they move with the pose feature, None when they do not (models without posedirs)."""
 
     W: torch.Tensor
     v_rest: torch.Tensor
     dv_dbetas: torch.Tensor
-    ids: torch.Tensor | None
-    has_pose_blend: bool
+    posedirs: torch.Tensor | None
+
+    @property
+    def has_pose_blend(self) -> bool:
+        return self.posedirs is not None
 
 
 def joint_points(model: BodyModel, chain: Chain) -> Points:
     """The 24 kinematic joints as points: weight 1 on their own joint, rest position J_k."""
     m = model.tensors(chain.t.dtype, chain.t.device)
     eye = torch.eye(24, dtype=chain.t.dtype, device=chain.t.device)
-    return Points(eye, chain.J_rest, m["dJ_dbetas"], None, False)
+    return Points(eye, chain.J_rest, m["dJ_dbetas"], None)
 
 
 def vertex_points(model: BodyModel, chain: Chain, ids: torch.Tensor | None = None) -> Points:
@@ -63,16 +67,17 @@ def vertex_points(model: BodyModel, chain: Chain, ids: torch.Tensor | None = Non
     m = model.tensors(chain.t.dtype, chain.t.device)
     W = m["weights"] if ids is None else m["weights"][ids]
     Sd = m["shapedirs"] if ids is None else m["shapedirs"][ids]
-    return Points(W, pose_blend(model, chain, ids), Sd, ids, m["posedirs"] is not None)
+    Pd = m["posedirs"] if ids is None or m["posedirs"] is None else m["posedirs"][ids]
+    return Points(W, pose_blend(model, chain, ids), Sd, Pd)
 
 
 def joints45_points(model: BodyModel, chain: Chain) -> Points:
     m = model.tensors(chain.t.dtype, chain.t.device)
     a, b = joint_points(model, chain), vertex_points(model, chain, m["extra_vertex_ids"])
+    Pd = None if b.posedirs is None else torch.cat([b.posedirs.new_zeros(24, 3, 207), b.posedirs])
     return Points(
-        torch.cat([a.W, b.W]), torch.cat([a.v_rest, b.v_rest], 1), torch.cat([a.dv_dbetas, b.dv_dbetas]),
-        None, b.has_pose_blend,
-    )  # fmt: skip
+        torch.cat([a.W, b.W]), torch.cat([a.v_rest, b.v_rest], 1), torch.cat([a.dv_dbetas, b.dv_dbetas]), Pd
+    )
 
 
 def _parent_rotations(model: BodyModel, chain: Chain) -> torch.Tensor:
@@ -131,14 +136,11 @@ def jacobian(model: BodyModel, chain: Chain, pts: Points) -> torch.Tensor:
     J_rot = torch.linalg.cross(Rp[:, :, None], u[..., None].expand(-1, -1, -1, 3, 3), dim=-2)
     # J_rot (B,24,P,3,3): [joint, point, coordinate, axis]
     if pts.has_pose_blend:
-        m = model.tensors(chain.t.dtype, chain.t.device)
-        from ..geometry.rotations import skew
-
         # Pose blend: ∂vec(R_j − I)/∂dφ_a = vec([e_a]× R_j), then skinned by R_blend
         eye = torch.eye(3, dtype=u.dtype, device=u.device)
         dR = (skew(eye)[None, None] @ chain.rotmats[:, 1:, None]).flatten(-2)  # (B,23,3a,9)
-        Pd = m["posedirs"] if pts.ids is None else m["posedirs"][pts.ids]
-        dv = torch.einsum("pcjf,njaf->njpca", Pd.reshape(Pd.shape[0], 3, 23, 9), dR)
+        Pd = pts.posedirs.reshape(P, 3, 23, 9)
+        dv = torch.einsum("pcjf,njaf->njpca", Pd, dR)
         R_blend = torch.einsum("pk,nkab->npab", pts.W, chain.R_world)
         J_rot[:, 1:] = J_rot[:, 1:] + R_blend[:, None] @ dv
     S = ErrSlices
