@@ -39,6 +39,9 @@ def _root(
     version: bool = typer.Option(False, "--version", help="Print the version and exit."),
 ):
     _DEBUG["on"] = debug
+    import torch
+
+    torch.set_flush_denormal(True)  # denormal floats slow CPU kernels by an order of magnitude
     if version:
         typer.echo(__version__)
         raise typer.Exit()
