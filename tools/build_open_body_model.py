@@ -439,7 +439,6 @@ def main(argv=None):
     )
     n_total = args.samples + args.holdout
     _, pheno = dist.sample(n_total)
-    pheno_np = {k: v.cpu().numpy() for k, v in pheno.items()}
 
     # ---------------------------------------------------------------- T-posed samples
     posed = np.zeros((n_total, nv_full, 3), dtype=np.float32)
@@ -608,8 +607,6 @@ def main(argv=None):
     std = np.sqrt(var[:N_BETAS])
     pcs = Vt[:N_BETAS].copy()
     # deterministic signs: beta0 = taller; others: largest |component| positive
-    ycoord = np.zeros((nv, 3))
-    ycoord[:, 1] = 1.0
     head_top = int(np.argmax(mu.reshape(nv, 3)[:, 1]))
     for k in range(N_BETAS):
         if k == 0:

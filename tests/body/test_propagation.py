@@ -55,7 +55,7 @@ def test_linear_propagation_agrees_with_monte_carlo(open_model):
     var = (torch.rand(1, 85, generator=g, dtype=torch.float64) * 0.8 + 0.2) * 0.02**2  # σ ≈ 1-2 cm / °
     mean, cov = propagate_joints(open_model, s, var)
     mc_mean, mc_cov = monte_carlo(open_model, s, var, 40_000, generator=g)
-    assert (mean[0] - mc_mean).abs().max() < 1e-3
+    assert (mean[0] - mc_mean).abs().max() < 3e-3  # second-order bias of the nonlinear mean
     # each joint's covariance within 5 % (Frobenius, relative)
     rel = torch.linalg.matrix_norm(cov[0] - mc_cov) / torch.linalg.matrix_norm(mc_cov)
     assert rel.max() < 0.05, rel.max()
