@@ -82,6 +82,59 @@ def body_pose(
     err.print(f"wrote {out} ({verts.shape[0]} vertices)")
 
 
+def _resolution(value: Optional[str]) -> Optional[tuple[int, int]]:
+    if value is None:
+        return None
+    try:
+        w, h = (int(x) for x in value.lower().split("x"))
+    except ValueError:
+        raise typer.BadParameter(f"expected WIDTHxHEIGHT such as 640x480, got {value!r}") from None
+    if w < 64 or h < 64 or w > 8192 or h > 8192:
+        raise typer.BadParameter("width and height must be between 64 and 8192 pixels")
+    return w, h
+
+
+@app.command("synth")
+def synth(
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (3DPW layout)."),
+    sequences: int = typer.Option(1, "--sequences", min=1, help="Number of sequences."),
+    frames: int = typer.Option(300, "--frames", min=2, help="Frames per sequence (30 fps)."),
+    persons: int = typer.Option(2, "--persons", min=1, max=6, help="People per sequence."),
+    camera: str = typer.Option("mixed", "--camera", help="static | follow | orbit | handheld | mixed."),
+    resolution: Optional[str] = typer.Option(None, "--resolution", help="WxH, e.g. 640x480 (default: drawn per sequence)."),
+    split: str = typer.Option("train", "--split", help="3DPW split folder under sequenceFiles/."),
+    seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives identical files."),
+    occluders: int = typer.Option(1, "--occluders", min=0, help="Moving occluders per sequence."),
+    prefix: str = typer.Option("synth", "--prefix", help="Sequence names are PREFIX_000, PREFIX_001, ..."),
+    no_images: bool = typer.Option(False, "--no-images", help="Skip imageFiles/ (frames stay in video.mp4)."),
+):
+    """Generate synthetic sequences in the 3DPW layout, with video.mp4, a TUM trajectory and
+    intrinsics.json per sequence. One sequence is written flat into OUT; several go to OUT/NAME/."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .body.model import load_body_model
+    from .synth.scene import SynthConfig, make_sequence
+
+    if camera not in ("static", "follow", "orbit", "handheld", "mixed"):
+        raise typer.BadParameter(f"unknown camera {camera!r}", param_hint="--camera")
+    cfg = SynthConfig(
+        sequences=sequences, frames=frames, persons=persons, camera=camera, resolution=_resolution(resolution),
+        split=split, seed=seed, images=not no_images, occluders=occluders, prefix=prefix,
+    )  # fmt: skip
+    model = load_body_model()
+    out.mkdir(parents=True, exist_ok=True)
+    summaries = []
+    with Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err
+    ) as bar:
+        task = bar.add_task("rendering", total=sequences * frames)
+        for i in range(sequences):
+            bar.update(task, description=f"{prefix}_{i:03d}")
+            summaries.append(make_sequence(model, cfg, i, out, single=sequences == 1, progress=lambda n: bar.advance(task, n)))
+    for s in summaries:
+        typer.echo(json.dumps(s))
+
+
 def main() -> None:
     """Entry point: click handles usage errors (exit 2); GloProError becomes one line + exit 2."""
     try:
