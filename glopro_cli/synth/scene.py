@@ -118,15 +118,25 @@ def _smpl_world_params(model: BodyModel, p: PersonMotion) -> tuple[np.ndarray, n
     return poses, smpl["transl"].numpy()
 
 
-def make_sequence(
-    model: BodyModel,
-    cfg: SynthConfig,
-    index: int,
-    out: Path,
-    single: bool,
-    progress: Callable[[int], None] | None = None,
-) -> dict:
-    """Generate, render and write sequence ``index`` of ``cfg`` under ``out``; returns a summary."""
+@dataclass
+class SequencePlan:
+    """Everything about a sequence except its pixels: ground truth, camera, occluders, look."""
+
+    name: str
+    camera: str
+    people: list[PersonMotion]
+    T_WC: np.ndarray
+    K: object
+    occluders: list[Occluder]
+    background: Background
+    colors: list[np.ndarray]
+    vertices: list[np.ndarray]  # per person (N,V,3) world
+    seq: Sequence3DPW
+    summary: dict
+
+
+def plan_sequence(model: BodyModel, cfg: SynthConfig, index: int) -> SequencePlan:
+    """Draw sequence ``index`` of ``cfg``: motion, camera, occluders, visibility, 3DPW arrays."""
     rng = np.random.default_rng([cfg.seed, index])
     name = f"{cfg.prefix}_{index:03d}"
     N = cfg.frames
@@ -139,7 +149,6 @@ def make_sequence(
     K = draw_intrinsics(rng, cfg.resolution)
     occluders = _occluders(cfg.occluders, people, T_WC, rng)
     background = Background(rng)
-    renderer = Renderer(K, background)
     head_y = float((model.J_regressor[15] @ model.v_template)[1])
     colors = [person_face_colors(model.weights, model.v_template, model.faces, head_y, rng) for _ in people]
 
@@ -189,6 +198,34 @@ def make_sequence(
         campose_valid=np.ones((P, N), bool),
         img_frame_ids=np.arange(N),
     )
+    summary = {
+        "sequence": name,
+        "camera": kind,
+        "frames": N,
+        "persons": P,
+        "resolution": [K.width, K.height],
+        "focal": round(K.fx, 1),
+        "activities": [sorted(set(p.activity)) for p in people],
+        # per person: frames with all 18 keypoints visible, with none in view, hidden by a box
+        "fully_visible_frames": [int((vis_joints[i] == 18).sum()) for i in range(P)],
+        "out_of_view_frames": [int((in_view[i] == 0).sum()) for i in range(P)],
+        "occluded_frames": [int(occluded_by_box[i].sum()) for i in range(P)],
+    }
+    return SequencePlan(name, kind, people, T_WC, K, occluders, background, colors, verts, seq, summary)
+
+
+def write_sequence(
+    model: BodyModel,
+    plan: SequencePlan,
+    cfg: SynthConfig,
+    out: Path,
+    single: bool,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """Render ``plan`` and write its files under ``out``; returns its summary."""
+    name, K, N = plan.name, plan.K, plan.seq.n_frames
+    T_CW = plan.seq.cam_poses
+    renderer = Renderer(K, plan.background)
     seq_dir = out / "sequenceFiles" / cfg.split
     seq_dir.mkdir(parents=True, exist_ok=True)
     side = out if single else out / name
@@ -203,10 +240,9 @@ def make_sequence(
             raise GloProError("OpenCV cannot open an mp4 video writer", side / "video.mp4")
         try:
             for k in range(N):
-                meshes = [Mesh(verts[i][k], model.faces, colors[i]) for i in range(P)]
-                meshes += [o.mesh(k) for o in occluders]
-                frame = renderer.render(T_CW[k], meshes)
-                bgr = np.ascontiguousarray(frame[..., ::-1])
+                meshes = [Mesh(v[k], model.faces, c) for v, c in zip(plan.vertices, plan.colors)]
+                meshes += [o.mesh(k) for o in plan.occluders]
+                bgr = np.ascontiguousarray(renderer.render(T_CW[k], meshes)[..., ::-1])
                 writer.write(bgr)
                 if cfg.images:
                     cv2.imwrite(str(img_dir / f"image_{k:05d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
@@ -214,23 +250,21 @@ def make_sequence(
                     progress(1)
         finally:
             writer.release()
-    write_3dpw(seq_dir / f"{name}.pkl", seq)
-    write_tum(side / "traj.txt", np.arange(N) / FPS, T_WC, comment=f"glopro synth {name}, camera {kind}")
+    write_3dpw(seq_dir / f"{name}.pkl", plan.seq)
+    write_tum(side / "traj.txt", np.arange(N) / FPS, plan.T_WC, comment=f"glopro synth {name}, camera {plan.camera}")
     write_intrinsics(side / "intrinsics.json", K)
-
-    summary = {
-        "sequence": name,
-        "camera": kind,
-        "frames": N,
-        "persons": P,
-        "resolution": [K.width, K.height],
-        "focal": round(K.fx, 1),
-        "activities": [sorted(set(p.activity)) for p in people],
-        # per person: frames with all 18 keypoints visible, with none in view, hidden by a box
-        "fully_visible_frames": [int((vis_joints[i] == 18).sum()) for i in range(P)],
-        "out_of_view_frames": [int((in_view[i] == 0).sum()) for i in range(P)],
-        "occluded_frames": [int(occluded_by_box[i].sum()) for i in range(P)],
-    }
     with atomic_path(side / "synth.json") as tmp:
-        tmp.write_text(json.dumps({"config": {**asdict(cfg)}, "summary": summary}, indent=2) + "\n")
-    return summary
+        tmp.write_text(json.dumps({"config": asdict(cfg), "summary": plan.summary}, indent=2) + "\n")
+    return plan.summary
+
+
+def make_sequence(
+    model: BodyModel,
+    cfg: SynthConfig,
+    index: int,
+    out: Path,
+    single: bool,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """Plan, render and write sequence ``index`` of ``cfg`` under ``out``; returns a summary."""
+    return write_sequence(model, plan_sequence(model, cfg, index), cfg, out, single, progress)

@@ -144,3 +144,20 @@ def test_synth_cli_writes_the_layout(tmp_path):
 def test_synth_cli_rejects_a_bad_resolution(tmp_path):
     r = run_cli("synth", "--out", tmp_path, "--resolution", "640by480")
     assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr
+
+
+def test_demo_ground_truth_is_what_its_documented_command_makes(open_model):
+    """examples/README.md's command (seed 7, ...) reproduces the committed demo ground truth."""
+    from pathlib import Path
+
+    from glopro_cli.synth.scene import plan_sequence
+
+    root = Path(__file__).resolve().parents[2] / "examples" / "demo"
+    committed = read_3dpw(root / "sequenceFiles/test/demo_000.pkl")
+    cfg = SynthConfig(frames=300, persons=2, camera="follow", resolution=(640, 480), seed=7, split="test",
+                      images=False, prefix="demo")  # fmt: skip
+    plan = plan_sequence(open_model, cfg, 0)
+    assert np.array_equal(plan.seq.poses, committed.poses)
+    assert np.array_equal(plan.seq.cam_poses, committed.cam_poses)
+    assert np.array_equal(plan.seq.poses2d, committed.poses2d)
+    assert "glopro synth --out examples/demo --frames 300 --persons 2 --camera follow --resolution 640x480 --seed 7 --split test --prefix demo --no-images" in (root.parent / "README.md").read_text()
