@@ -1,0 +1,104 @@
+"""The GloPro step: image prior, motion prior and fusion for a batch of tracked persons, plus the
+configuration of the paper's variants (full, no-world, no-cov) and checkpoint I/O."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from ..errors import GloProError
+from .fusion import Fusion, FusionConfig
+from .gaussian import BodyGaussian
+from .image import ImageInput, ImageModelConfig, build_image_model
+from .motion import MotionModel, MotionModelConfig
+
+VARIANTS = ("full", "no-world", "no-cov")
+CHECKPOINT_FORMAT = "glopro-checkpoint"
+
+
+@dataclass
+class GloProConfig:
+    variant: str = "full"
+    image: ImageModelConfig = field(default_factory=ImageModelConfig)
+    motion: MotionModelConfig = field(default_factory=MotionModelConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            raise ValueError(f"unknown variant '{self.variant}' (expected {', '.join(VARIANTS)})")
+        det = self.variant == "no-cov"
+        self.image.deterministic = det
+        self.motion.deterministic = det
+        self.motion.use_world = self.variant != "no-world"
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GloProConfig":
+        return cls(
+            variant=d.get("variant", "full"),
+            image=ImageModelConfig(**d.get("image", {})),
+            motion=MotionModelConfig(**d.get("motion", {})),
+            fusion=FusionConfig(**d.get("fusion", {})),
+        )
+
+
+class GloPro(nn.Module):
+    def __init__(self, cfg: GloProConfig | None = None):
+        super().__init__()
+        self.cfg = cfg or GloProConfig()
+        self.image_model = build_image_model(self.cfg.image)
+        self.motion_model = MotionModel(self.cfg.motion)
+        self.fusion = Fusion(self.cfg.fusion)
+
+    def step(
+        self,
+        obs: ImageInput | None,
+        history: list[BodyGaussian],
+        T_WC_hist: torch.Tensor | None,
+        T_WC_k: torch.Tensor | None,
+    ) -> tuple[BodyGaussian, BodyGaussian | None, BodyGaussian | None]:
+        """Posterior ξ_k and the priors (ξ_I, ξ_M) for one batch of persons at frame k.
+        ``obs`` None: no detection (motion prior only); empty history: image prior only."""
+        xi_I = self.image_model(obs) if obs is not None else None
+        xi_M = self.motion_model(history, T_WC_hist, T_WC_k) if history else None
+        return self.fusion(xi_I, xi_M), xi_I, xi_M
+
+
+def save_checkpoint(path: str | Path, model: GloPro, extra: dict | None = None) -> None:
+    """State dict + the resolved config as JSON (loadable with ``weights_only=True``)."""
+    from ..io.atomic import atomic_path
+
+    blob = {
+        "format": CHECKPOINT_FORMAT,
+        "config": json.dumps(model.cfg.to_dict()),
+        "state_dict": model.state_dict(),
+        "extra": json.dumps(extra or {}),
+    }
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
+
+
+def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]:
+    path = Path(path)
+    if not path.is_file():
+        raise GloProError("checkpoint not found", path)
+    try:
+        blob = torch.load(path, map_location=map_location, weights_only=True)
+        if blob.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a GloPro checkpoint")
+        cfg = GloProConfig.from_dict(json.loads(blob["config"]))
+        model = GloPro(cfg)
+        sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+        model.load_state_dict(sd)
+    except GloProError:
+        raise
+    except Exception as e:
+        raise GloProError(f"not a loadable GloPro checkpoint ({type(e).__name__}: {e})", path) from None
+    return model, json.loads(blob.get("extra", "{}"))
