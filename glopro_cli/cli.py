@@ -135,6 +135,68 @@ def synth(
         typer.echo(json.dumps(s))
 
 
+def _parse_set(items: list[str]) -> dict:
+    """--set key=value (TOML value syntax; bare words are strings)."""
+    import tomllib
+
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise typer.BadParameter(f"expected key=value, got {item!r}", param_hint="--set")
+        k, v = item.split("=", 1)
+        try:
+            out[k.strip()] = tomllib.loads(f"x = {v}")["x"]
+        except tomllib.TOMLDecodeError:
+            out[k.strip()] = v
+    return out
+
+
+@app.command("train")
+def train_cmd(
+    config: Path = typer.Option(Path("configs/default.toml"), "--config", "-c", help="Training config (TOML)."),
+    stage: Optional[str] = typer.Option(None, "--stage", help="image | motion | fusion | end2end (overrides the config)."),
+    dataset: str = typer.Option("synth", "--dataset", help="synth | 3dpw (the layout is the same)."),
+    root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
+    prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build the observation cache: detector | gt."),
+    set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 (repeatable)."),
+):
+    """Train GloPro's models stage by stage (checkpoints, CSV log, resume with --set resume=true)."""
+    from .train.trainer import TrainConfig, train
+
+    overrides = _parse_set(set_)
+    if stage:
+        overrides["stage"] = stage
+    if root is not None:
+        overrides["data_root"] = str(root)
+    if dataset == "3dpw" and root is None:
+        raise typer.BadParameter("--dataset 3dpw needs --root /path/to/3DPW", param_hint="--root")
+    cfg = TrainConfig.from_toml(config, overrides)
+    if prepare:
+        _prepare_observations(cfg, prepare)
+        return
+    path = train(cfg, log=lambda m: err.print(m, highlight=False))
+    typer.echo(json.dumps({"checkpoint": str(path), "stage": cfg.stage}))
+
+
+def _prepare_observations(cfg, source: str) -> None:
+    from rich.progress import Progress
+
+    from .train.data import sequence_files
+    from .train.observations import build_observations
+
+    detector = None
+    if source == "detector":
+        from .detect.blazepose import BlazePose
+
+        detector = BlazePose()
+    files = sequence_files(cfg.data_root, cfg.train_split) + sequence_files(cfg.data_root, cfg.val_split)
+    with Progress(console=err) as bar:
+        task = bar.add_task(f"observations ({source})", total=len(files))
+        for f in files:
+            build_observations(f, source, detector, seed=cfg.seed)
+            bar.advance(task)
+
+
 def main() -> None:
     """Entry point: click handles usage errors (exit 2); GloProError becomes one line + exit 2."""
     try:

@@ -13,7 +13,10 @@ import math
 
 import numpy as np
 
-MIN_TILE = 192  # smallest tile side: people down to ~70 px tall still fill enough of the input
+# smallest tile side. The detector finds people whose ROI (≈ 1.25 × their height) spans
+# 0.27-0.66 of its input (measured on rendered wide shots), so 256 px tiles reach people of
+# ~60-130 px and halving levels above them leave no gap in between.
+MIN_TILE = 256
 TILE_OVERLAP = 0.5  # neighbouring tiles share half their side, so a person up to side/2 tall fits in one
 
 

@@ -48,15 +48,28 @@ class Intrinsics:
         return torch.as_tensor(self.K, dtype=dtype, device=device)
 
 
+def _focal_centre(K: torch.Tensor, p_C: torch.Tensor):
+    """(f, c), each (..., 2), broadcastable against points (..., N, 2): K is (3,3) or (B,3,3)
+    for points (B, N, 3)."""
+    f = torch.stack([K[..., 0, 0], K[..., 1, 1]], -1)
+    c = K[..., :2, 2]
+    if K.dim() == 3:
+        f, c = f[:, None], c[:, None]
+    return f, c
+
+
 def project(p_C: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Pinhole projection of points (..., 3) in camera coordinates with K (3, 3) -> (..., 2) px."""
-    return p_C[..., :2] / p_C[..., 2:3] * torch.diagonal(K)[:2] + K[:2, 2]
+    """Pinhole projection of points (..., 3) in camera coordinates -> (..., 2) px; K (3,3), or
+    (B,3,3) for points (B,N,3)."""
+    f, c = _focal_centre(K, p_C)
+    return p_C[..., :2] / p_C[..., 2:3] * f + c
 
 
 def project_jacobian(p_C: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """J_π = ∂π/∂p (..., 2, 3) at points (..., 3); K (3, 3) shared by all points."""
+    """J_π = ∂π/∂p (..., 2, 3) at points (..., 3); K as in :func:`project`."""
     x, y, z = p_C.unbind(-1)
-    fx, fy = K[0, 0], K[1, 1]
+    f, _ = _focal_centre(K, p_C)
+    fx, fy = f[..., 0], f[..., 1]
     iz = 1.0 / z
     o = torch.zeros_like(z)
     row0 = torch.stack([fx * iz, o, -fx * x * iz * iz], -1)
@@ -73,8 +86,8 @@ def project_gaussian(
 
 
 def pixel_rays(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Unit viewing rays (..., 3) in camera coordinates for pixels (..., 2)."""
-    x = (uv[..., 0] - K[0, 2]) / K[0, 0]
-    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    """Unit viewing rays (..., 3) in camera coordinates for pixels (..., 2); K (3,3) or (..., 3, 3)."""
+    x = (uv[..., 0] - K[..., 0, 2]) / K[..., 0, 0]
+    y = (uv[..., 1] - K[..., 1, 2]) / K[..., 1, 1]
     d = torch.stack([x, y, torch.ones_like(x)], -1)
     return d / d.norm(dim=-1, keepdim=True)

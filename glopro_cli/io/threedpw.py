@@ -38,6 +38,8 @@ OPENPOSE18 = (
     "right_eye", "left_eye", "right_ear", "left_ear",
 )  # fmt: skip
 OPENPOSE18_FROM_45 = (24, -1, 17, 19, 21, 16, 18, 20, 2, 5, 8, 1, 4, 7, 25, 26, 27, 28)
+# the BlazePose-33 landmark of each OpenPose-18 keypoint (-1: the neck has none)
+OPENPOSE18_TO_BLAZEPOSE33 = (0, -1, 12, 14, 16, 11, 13, 15, 24, 26, 28, 23, 25, 27, 5, 2, 8, 7)
 
 
 def openpose18_from_joints45(j45: np.ndarray) -> np.ndarray:

@@ -1,0 +1,213 @@
+"""BlazePose on the CPU with LiteRT: tiled multi-scale person detection, landmarks with heatmap
+covariances, and optional ROI tracking across the frames of one video (DESIGN §2)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import GloProError
+from .anchors import INPUT_SIZE, decode_detections
+from .fetch import DETECTOR, FETCH_HINT, LANDMARKS, ensure_models
+from .landmarks import LANDMARK_INPUT, N_BODY, Roi, decode_landmarks
+from .nms import iou, weighted_nms
+from .tiles import tile_regions
+
+NMS_IOU = 0.3
+MIN_LANDMARK_SCORE = 0.5  # the landmark model's pose flag: below it the ROI holds no person
+DUPLICATE_IOU = 0.5  # two landmark boxes overlapping this much are one person
+DETECT_EVERY = 10  # with ROI tracking, still look for newcomers every this many frames
+
+
+@dataclass
+class Detection:
+    """One person in one frame, in image pixels (OpenCV convention, pixel centres at integers).
+
+    bbox (4,) x0, y0, x1, y1 (around the 33 landmarks when there are landmarks, else the
+    detector's box); score: detector score in [0, 1] (a tracked person keeps the score of the
+    detection that started its track); keypoints (33, 3) x, y, visibility in [0, 1] in
+    BlazePose order (``landmarks.BLAZEPOSE33``); presence (33,) in [0, 1]; kp_cov (33, 2, 2)
+    pixel² covariance of each keypoint (the "detector density" of the KL loss).
+    landmark_score: the landmark model's pose flag (1.0 where no landmark model ran).
+    """
+
+    bbox: np.ndarray
+    score: float
+    keypoints: np.ndarray
+    presence: np.ndarray
+    kp_cov: np.ndarray
+    landmark_score: float = 1.0
+    alignment: np.ndarray | None = field(default=None, repr=False)  # (2, 2) next ROI's points
+
+
+def _num_threads() -> int:
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+class _TfliteModel:
+    """A LiteRT interpreter whose outputs are looked up by shape, not by name or order
+    (names and orders differ between runtimes and model versions)."""
+
+    def __init__(self, path: Path):
+        try:
+            from ai_edge_litert.interpreter import Interpreter
+        except ImportError:
+            raise GloProError("the detector needs the `ai-edge-litert` package (pip install ai-edge-litert)") from None
+        try:
+            self.it = Interpreter(model_path=str(path), num_threads=_num_threads())
+            self.it.allocate_tensors()
+        except (ValueError, RuntimeError) as e:
+            raise GloProError(f"LiteRT cannot load the model ({e}); {FETCH_HINT}", path) from None
+        self.input = self.it.get_input_details()[0]
+        self.outputs = [(tuple(int(x) for x in d["shape"]), d["index"]) for d in self.it.get_output_details()]
+
+    def output(self, want) -> int:
+        """Tensor index of the output whose shape satisfies ``want(shape)``."""
+        for shape, idx in self.outputs:
+            if want(shape):
+                return idx
+        raise GloProError(f"the model has no output of the expected shape (has {[s for s, _ in self.outputs]})")
+
+    def run(self, x: np.ndarray) -> None:
+        self.it.set_tensor(self.input["index"], x[None].astype(np.float32, copy=False))
+        self.it.invoke()
+
+    def get(self, idx: int) -> np.ndarray:
+        return self.it.get_tensor(idx)[0]
+
+
+def _as_rgb(image: np.ndarray) -> np.ndarray:
+    a = np.asarray(image)
+    if a.dtype != np.uint8:
+        raise GloProError(f"expected an 8-bit RGB image, got dtype {a.dtype}")
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, 2)
+    if a.ndim != 3 or a.shape[2] not in (1, 3, 4) or min(a.shape[:2]) < 8:
+        raise GloProError(f"expected an HxWx3 RGB image, got shape {a.shape}")
+    if a.shape[2] == 1:
+        a = np.repeat(a, 3, 2)
+    return np.ascontiguousarray(a[..., :3])
+
+
+class BlazePose:
+    """BlazePose person detector + landmark model, for the frames of one video.
+
+    ``tiles``: ``"auto"`` (the whole frame plus overlapping tiles at scales down to 192 px when
+    the frame is larger than ~290 px, so people down to ~70 px tall are found), ``"off"`` (the
+    letterboxed frame only) or an int (smallest tile side in pixels). ``track_rois``: derive the
+    next frame's ROIs from this frame's landmarks (as BlazePose does on video) and run the
+    detector only every ``detect_every`` frames or when no track is confident; call
+    :meth:`reset` between videos. ``min_score``: detector score threshold. ``model_dir``: where
+    the .tflite files are (default: the user cache; fetched there on first use).
+    """
+
+    def __init__(self, tiles="auto", max_people: int = 8, track_rois: bool = True, min_score: float = 0.5,
+                 model_dir: str | Path | None = None, detect_every: int = DETECT_EVERY):  # fmt: skip
+        if not (tiles in ("auto", "off") or (isinstance(tiles, int) and not isinstance(tiles, bool) and tiles >= 32)):
+            raise GloProError(f"tiles must be 'auto', 'off' or a tile side of at least 32 pixels, got {tiles!r}")
+        if max_people < 1:
+            raise GloProError(f"max_people must be at least 1, got {max_people}")
+        if not 0.0 <= min_score <= 1.0:
+            raise GloProError(f"min_score must lie in [0, 1], got {min_score}")
+        paths = ensure_models(None if model_dir is None else Path(model_dir), log=lambda m: print(m, file=sys.stderr))
+        self.detector = _TfliteModel(paths[DETECTOR.name])
+        self.landmarker = _TfliteModel(paths[LANDMARKS.name])
+        d = self.detector
+        self._boxes = d.output(lambda s: s[-1] == 12)
+        self._scores = d.output(lambda s: s[-1] == 1 and len(s) == 3)
+        m = self.landmarker
+        self._lm = m.output(lambda s: len(s) == 2 and s[-1] == 39 * 5)
+        self._flag = m.output(lambda s: int(np.prod(s)) == 1)
+        self._heatmap = m.output(lambda s: len(s) == 4 and s[-1] == 39)
+        self.tiles = tiles
+        self.max_people = max_people
+        self.track_rois = track_rois
+        self.min_score = min_score
+        self.detect_every = max(1, int(detect_every))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the tracked ROIs (call between videos)."""
+        self._tracks: list[tuple[Roi, float]] = []
+        self._since_detect = 0
+
+    # -- detector ---------------------------------------------------------------------------
+    def _detect_region(self, image: np.ndarray, region) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Detector on one square region (cx, cy, side) -> boxes (N, 4), keypoints (N, 4, 2),
+        scores (N,) in image pixels, above ``min_score``."""
+        cx, cy, side = region
+        s = INPUT_SIZE / side
+        half = INPUT_SIZE / 2.0 - 0.5
+        M = np.array([[s, 0.0, half - s * cx], [0.0, s, half - s * cy]])
+        # letterbox with warpAffine (bilinear, zero border): a plain resize lost detections
+        x = cv2.warpAffine(image, M, (INPUT_SIZE, INPUT_SIZE), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        self.detector.run(x.astype(np.float32) * (2.0 / 255.0) - 1.0)
+        boxes, kps, scores = decode_detections(self.detector.get(self._boxes), self.detector.get(self._scores))
+        keep = scores >= self.min_score
+        # normalised input coordinates span the region: continuous [0, 1] -> pixel centres
+        origin = np.array([cx, cy]) - side / 2.0
+        to_px = lambda p: origin + p * side  # noqa: E731
+        return to_px(boxes[keep].reshape(-1, 2, 2)).reshape(-1, 4), to_px(kps[keep]), scores[keep]
+
+    def detect(self, image_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Person detector alone over the frame and its tiles, merged by weighted NMS at IoU 0.3.
+
+        Returns boxes (M, 4) (the detector's box, around the head), keypoints (M, 4, 2) (hip
+        centre, full-body scale point, shoulder centre, upper-body scale point) and scores (M,),
+        best first.
+        """
+        image = _as_rgb(image_rgb)
+        h, w = image.shape[:2]
+        parts = [self._detect_region(image, r) for r in tile_regions(w, h, self.tiles)]
+        boxes = np.concatenate([p[0] for p in parts])
+        kps = np.concatenate([p[1] for p in parts])
+        scores = np.concatenate([p[2] for p in parts])
+        b, s, k = weighted_nms(boxes, scores, kps, iou_threshold=NMS_IOU)
+        return b, k.reshape(-1, 4, 2), s
+
+    # -- landmarks --------------------------------------------------------------------------
+    def landmarks(self, image_rgb: np.ndarray, roi: Roi):
+        """Landmark model on one ROI -> :class:`landmarks.LandmarkResult` (image pixels)."""
+        image = _as_rgb(image_rgb)
+        self.landmarker.run(roi.crop(image).astype(np.float32) * (1.0 / 255.0))
+        m = self.landmarker
+        return decode_landmarks(roi, m.get(self._lm), m.get(self._heatmap), float(m.get(self._flag).reshape(-1)[0]))
+
+    def __call__(self, image_rgb: np.ndarray) -> list[Detection]:
+        """People in one frame (HxWx3 uint8 RGB), best first, at most ``max_people``."""
+        image = _as_rgb(image_rgb)
+        candidates: list[tuple[Roi, float]] = list(self._tracks) if self.track_rois else []
+        if not candidates or self._since_detect >= self.detect_every - 1 or not self.track_rois:
+            boxes, kps, scores = self.detect(image)
+            candidates += [(Roi.from_alignment(k[0], k[1]), float(s)) for k, s in zip(kps, scores)]
+            self._since_detect = 0
+        else:
+            self._since_detect += 1
+        found: list[Detection] = []
+        for roi, score in candidates:
+            if not (np.isfinite(roi.size) and roi.size > 4):
+                continue
+            r = self.landmarks(image, roi)
+            if r.score < MIN_LANDMARK_SCORE or not np.isfinite(r.keypoints).all() or not np.isfinite(r.kp_cov).all():
+                continue
+            xy = r.keypoints[:, :2]
+            bbox = np.concatenate([xy.min(0), xy.max(0)])
+            found.append(Detection(bbox, score, r.keypoints, r.presence, r.kp_cov, r.score, r.alignment))
+        # tracked and fresh ROIs on one person give overlapping landmark boxes: keep the surer one
+        found.sort(key=lambda d: -d.landmark_score * d.score)
+        kept: list[Detection] = []
+        for d in found:
+            if kept and iou(d.bbox, np.stack([k.bbox for k in kept])).max() > DUPLICATE_IOU:
+                continue
+            kept.append(d)
+            if len(kept) == self.max_people:
+                break
+        kept.sort(key=lambda d: -d.score)
+        if self.track_rois:
+            self._tracks = [(Roi.from_alignment(d.alignment[0], d.alignment[1]), d.score) for d in kept]
+        return kept

@@ -1,0 +1,82 @@
+"""Ground truth from 3DPW-format sequences (real 3DPW or the project's synthetic ones): per
+person and frame the body state in the camera frame, camera poses and 2D observations."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body.model import BodyModel
+from ..body.state import BodyState
+from ..geometry.rotations import quat_product, rotmat_to_quat, rotvec_to_quat
+from ..io.threedpw import Sequence3DPW, read_3dpw
+
+
+@dataclass
+class PersonTrack:
+    """One person of one sequence, N frames.
+
+    gt_C: BodyState (N) in the camera frames; T_WC (N,4,4); K (3,3); valid (N,) camera pose
+    valid; poses2d (N,3,18) the sequence's 2D keypoints; name, person index.
+    """
+
+    name: str
+    person: int
+    gt_C: BodyState
+    T_WC: torch.Tensor
+    K: torch.Tensor
+    valid: torch.Tensor
+    poses2d: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return self.T_WC.shape[0]
+
+
+def world_states(seq: Sequence3DPW, body: BodyModel, i: int) -> BodyState:
+    """Person i's states in the world frame: ``global_orient`` = q_WH, pelvis r_WH = trans + J_0(β)."""
+    poses = torch.as_tensor(seq.poses[i], dtype=torch.float64)
+    N = poses.shape[0]
+    betas = torch.as_tensor(seq.betas[i], dtype=torch.float64)
+    J0 = torch.as_tensor(body.J_regressor[0] @ (body.v_template + body.shapedirs @ seq.betas[i]))
+    return BodyState(
+        betas=betas.expand(N, 10).clone(),
+        theta=rotvec_to_quat(poses[:, 3:].reshape(N, 23, 3)),
+        r_CH=torch.as_tensor(seq.trans[i], dtype=torch.float64) + J0,
+        q_CH=rotvec_to_quat(poses[:, :3]),
+    ).normalized()
+
+
+def to_camera(state_W: BodyState, T_CW: torch.Tensor) -> BodyState:
+    """Root pose from W into C_k per frame (T_CW (N,4,4))."""
+    R, t = T_CW[:, :3, :3], T_CW[:, :3, 3]
+    return BodyState(
+        state_W.betas,
+        state_W.theta,
+        (R @ state_W.r_CH[..., None])[..., 0] + t,
+        quat_product(rotmat_to_quat(R), state_W.q_CH),
+    ).normalized()
+
+
+def load_tracks(seq_path: str | Path, body: BodyModel) -> list[PersonTrack]:
+    seq = read_3dpw(seq_path)
+    T_CW = torch.as_tensor(seq.cam_poses, dtype=torch.float64)
+    T_WC = torch.linalg.inv(T_CW)
+    K = torch.as_tensor(seq.K, dtype=torch.float64)
+    out = []
+    for i in range(seq.n_persons):
+        out.append(
+            PersonTrack(
+                name=seq.name, person=i, gt_C=to_camera(world_states(seq, body, i), T_CW), T_WC=T_WC, K=K,
+                valid=torch.as_tensor(seq.campose_valid[i]), poses2d=seq.poses2d[i],
+            )  # fmt: skip
+        )
+    return out
+
+
+def sequence_files(root: str | Path, split: str) -> list[Path]:
+    """The sequence pickles of a split of a 3DPW-layout dataset, sorted."""
+    return sorted((Path(root) / "sequenceFiles" / split).glob("*.pkl"))

@@ -1,0 +1,186 @@
+"""Per-person 2D observations of training sequences, cached beside the data:
+``<root>/observations/<source>/<sequence>.npz`` with arrays over (persons P, frames N):
+``kp (P,N,33,2)`` px, ``kp_cov (P,N,33,2,2)`` px², ``conf (P,N,33)``, ``bbox (P,N,4)``,
+``found (P,N)``. Source ``detector``: the real BlazePose detector on the rendered frames,
+associated to the GT persons (so the detector's own errors are in the training data);
+source ``gt``: the sequence's ``poses2d`` with a nominal covariance (a quick fallback)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body.model import BodyModel
+from ..body.state import BodyState
+from ..errors import GloProError
+from ..io.atomic import atomic_path
+from ..io.threedpw import OPENPOSE18_TO_BLAZEPOSE33, Sequence3DPW, read_3dpw
+from ..models.image import ImageInput
+from ..models.inputs import lift_input
+
+GT_KP_SIGMA = 0.012  # nominal σ of a GT keypoint, as a fraction of the box height
+
+
+@dataclass
+class TrackObservations:
+    kp: np.ndarray
+    kp_cov: np.ndarray
+    conf: np.ndarray
+    bbox: np.ndarray
+    found: np.ndarray
+
+
+def cache_path(root: str | Path, source: str, name: str) -> Path:
+    return Path(root) / "observations" / source / f"{name}.npz"
+
+
+def gt_keypoint_box(poses2d: np.ndarray, min_conf: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (N,4) around the confident OpenPose-18 keypoints (N,3,18) and which exist (N,)."""
+    xy, c = poses2d[:, :2].transpose(0, 2, 1), poses2d[:, 2]
+    ok = c > min_conf
+    has = ok.sum(1) >= 3
+    big = np.where(ok[..., None], xy, np.nan)
+    with np.errstate(all="ignore"):
+        lo, hi = np.nanmin(big, 1), np.nanmax(big, 1)
+    box = np.concatenate([lo, hi], 1)
+    # the keypoints sit inside the body: pad to the silhouette (head top, feet)
+    h = box[:, 3] - box[:, 1]
+    box = box + np.stack([-0.1 * h, -0.15 * h, 0.1 * h, 0.05 * h], 1)
+    return np.nan_to_num(box), has
+
+
+def gt_observations(seq: Sequence3DPW, rng: np.random.Generator) -> dict:
+    """Observations from the GT 2D keypoints with noise of the nominal σ (the fallback source)."""
+    P, N = seq.n_persons, seq.n_frames
+    out = {
+        "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)), "bbox": np.zeros((P, N, 4)), "found": np.zeros((P, N), bool),
+    }  # fmt: skip
+    for i in range(P):
+        box, has = gt_keypoint_box(seq.poses2d[i])
+        sigma = GT_KP_SIGMA * np.maximum(box[:, 3] - box[:, 1], 1.0)
+        for op, bp in enumerate(OPENPOSE18_TO_BLAZEPOSE33):
+            if bp < 0:
+                continue
+            xy = seq.poses2d[i, :, :2, op]
+            out["kp"][i, :, bp] = xy + rng.normal(0, 1, xy.shape) * sigma[:, None]
+            out["kp_cov"][i, :, bp] = np.eye(2) * (sigma**2)[:, None, None]
+            out["conf"][i, :, bp] = seq.poses2d[i, :, 2, op]
+        out["bbox"][i] = box
+        out["found"][i] = has
+    return out
+
+
+def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
+    """Run ``detector`` (a BlazePose-like callable image -> detections) on every frame and
+    associate its detections to the GT persons by box overlap (greedy on IoU ≥ 0.3)."""
+    P, N = seq.n_persons, seq.n_frames
+    out = {
+        "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)), "bbox": np.zeros((P, N, 4)), "found": np.zeros((P, N), bool),
+    }  # fmt: skip
+    gt = [gt_keypoint_box(seq.poses2d[i]) for i in range(P)]
+    detector.reset()
+    for k, image in seq.frames():
+        dets = detector(image)
+        pairs = []
+        for i in range(P):
+            if not gt[i][1][k]:
+                continue
+            for d, det in enumerate(dets):
+                pairs.append((box_iou(gt[i][0][k], det.bbox), i, d))
+        used_p, used_d = set(), set()
+        for iou, i, d in sorted(pairs, reverse=True):
+            if iou < 0.3 or i in used_p or d in used_d:
+                continue
+            used_p.add(i)
+            used_d.add(d)
+            det = dets[d]
+            out["kp"][i, k] = det.keypoints[:, :2]
+            out["kp_cov"][i, k] = det.kp_cov
+            out["conf"][i, k] = det.keypoints[:, 2] * det.presence
+            out["bbox"][i, k] = det.bbox
+            out["found"][i, k] = True
+        if progress:
+            progress(1)
+    return out
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def build_observations(seq_path: Path, source: str, detector=None, seed: int = 0, progress=None) -> Path:
+    """Compute and cache one sequence's observations; returns the cache file."""
+    seq = read_3dpw(seq_path)
+    root = seq.dataset_root()
+    if source == "gt":
+        arrays = gt_observations(seq, np.random.default_rng([seed, len(seq.name)]))
+    elif source == "detector":
+        arrays = detector_observations(seq, detector, progress)
+    else:
+        raise GloProError(f"unknown observation source '{source}' (expected detector or gt)")
+    path = cache_path(root, source, seq.name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, suffix=".part.npz") as tmp:
+        np.savez_compressed(tmp, **arrays)
+    return path
+
+
+def load_observations(root: str | Path, track, source: str) -> TrackObservations:
+    path = cache_path(root, source, track.name)
+    if not path.is_file():
+        raise GloProError(f"no cached {source} observations; run `glopro train --prepare {source}` first", path)
+    with np.load(path) as z:
+        return TrackObservations(*(z[k][track.person] for k in ("kp", "kp_cov", "conf", "bbox", "found")))
+
+
+@dataclass
+class ObservationBatch:
+    found: torch.Tensor  # (B,) bool
+    image_input: ImageInput
+    kp: torch.Tensor
+    kp_cov: torch.Tensor
+    conf: torch.Tensor
+    bbox: torch.Tensor
+
+
+class Observations:
+    """Batching of cached observations into model inputs."""
+
+    @staticmethod
+    def batch(obs: list[TrackObservations], frames: list[int], Ks: list[torch.Tensor]) -> ObservationBatch:
+        kp = torch.as_tensor(np.stack([o.kp[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
+        cov = torch.as_tensor(np.stack([o.kp_cov[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
+        conf = torch.as_tensor(np.stack([o.conf[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
+        bbox = torch.as_tensor(np.stack([o.bbox[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
+        found = torch.as_tensor(np.array([bool(o.found[f]) for o, f in zip(obs, frames)]))
+        # rows without a detection get a harmless placeholder box (their output is not used)
+        bbox = torch.where(found[:, None], bbox, torch.tensor([0.0, 0.0, 100.0, 100.0]))
+        K = torch.stack(Ks).float()
+        cov = cov + 1e-3 * torch.eye(2)
+        return ObservationBatch(found, lift_input(kp, cov, conf, bbox, K), kp, cov, conf, bbox)
+
+    @staticmethod
+    def training_batch(obs_by_track: dict, windows, n: int, body: BodyModel, rng=None):
+        """(ImageInput, gt BodyState, K, kp, kp_cov, conf, scale) for n frames with a detection."""
+        items = []
+        while len(items) < n:
+            for t, s in windows.sample(n):
+                o = obs_by_track[(t.name, t.person)]
+                if o.found[s]:
+                    items.append((t, s, o))
+        items = items[:n]
+        b = Observations.batch([o for _, _, o in items], [s for _, s, _ in items], [t.K for t, _, _ in items])
+        states = [t.gt_C.map(lambda a, s=s: a[s : s + 1]) for t, s, _ in items]
+        gt = BodyState(*(torch.cat([getattr(x, f) for x in states]).float() for f in ("betas", "theta", "r_CH", "q_CH")))
+        K = torch.stack([t.K for t, _, _ in items]).float()
+        scale = (b.bbox[:, 3] - b.bbox[:, 1]).clamp_min(10.0)
+        return b.image_input, gt, K, b.kp, b.kp_cov, b.conf, scale

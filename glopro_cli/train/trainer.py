@@ -1,0 +1,305 @@
+"""The staged trainer (DESIGN §2 "Training"): image model on frames; motion model on
+ground-truth sequences with noise; fusion on sequences with the image model frozen; optional
+end-to-end fine-tuning. Adam, lr 1e-3, batch 24, M = 4 by default; seeded; CSV log; resumable
+checkpoints loadable with ``torch.load(weights_only=True)``."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..body.model import BodyModel, load_body_model
+from ..body.state import BodyState, ErrSlices
+from ..errors import GloProError
+from ..models.gaussian import BodyGaussian
+from ..models.glopro import GloPro, GloProConfig, load_checkpoint, save_checkpoint
+from .data import PersonTrack, load_tracks, sequence_files
+from .losses import LossWeights, beta_prior, nll, reprojection_terms
+from .observations import Observations, load_observations
+
+STAGES = ("image", "motion", "fusion", "end2end")
+
+
+@dataclass
+class TrainConfig:
+    stage: str = "motion"
+    data_root: str = "data/synth"
+    train_split: str = "train"
+    val_split: str = "val"
+    observations: str = "detector"  # which observation cache: detector | gt
+    out: str = "runs/glopro.pt"
+    init: str = ""  # checkpoint to start from (earlier stages)
+    resume: bool = False
+    epochs: int = 10
+    steps_per_epoch: int = 200
+    batch: int = 24
+    lr: float = 1e-3
+    seed: int = 0
+    window: int = 12  # frames per fusion window
+    rollout: int = 6  # motion stage: steps predicted from the model's own outputs
+    device: str = "cpu"
+    loss: LossWeights = field(default_factory=LossWeights)
+    model: GloProConfig = field(default_factory=GloProConfig)
+
+    @classmethod
+    def from_toml(cls, path: str | Path, overrides: dict | None = None) -> "TrainConfig":
+        path = Path(path)
+        try:
+            d = tomllib.loads(path.read_text())
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise GloProError(f"cannot read training config ({e})", path) from None
+        d.update(overrides or {})
+        model = GloProConfig.from_dict(d.pop("model", {}))
+        loss = LossWeights(**d.pop("loss", {}))
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise GloProError(f"unknown keys {', '.join(sorted(unknown))}", path)
+        cfg = cls(**d, model=model, loss=loss)
+        if cfg.stage not in STAGES:
+            raise GloProError(f"unknown stage '{cfg.stage}' (expected {', '.join(STAGES)})", path)
+        return cfg
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        return d
+
+
+# -- noise model of the motion stage -------------------------------------------------------------
+# per error-state block: the range of σ drawn for synthetic "posteriors" fed to the motion model
+_NOISE = {"betas": (0.02, 0.4), "theta": (0.01, 0.25), "r_CH": (0.01, 0.35), "q_CH": (0.01, 0.25)}
+
+
+def noisy_posterior(gt: BodyState, gen: torch.Generator) -> BodyGaussian:
+    """GT perturbed by noise whose σ (drawn per sample and block, log-uniform) is also the
+    Gaussian's σ: a well-calibrated stand-in for a posterior."""
+    B = gt.betas.shape[0]
+    dtype = gt.betas.dtype
+    sig = torch.empty(B, 85, dtype=dtype)
+    S = ErrSlices
+    for name, (lo, hi) in _NOISE.items():
+        sl = getattr(S, name)
+        u = torch.rand(B, 1, generator=gen, dtype=dtype)
+        level = torch.exp(math.log(lo) + u * (math.log(hi) - math.log(lo)))
+        jitter = torch.exp(0.3 * torch.randn(B, sl.stop - sl.start, generator=gen, dtype=dtype))
+        sig[:, sl] = level * jitter
+    d = torch.randn(B, 85, generator=gen, dtype=dtype) * sig
+    return BodyGaussian(gt.boxplus(d).normalized(), torch.log(sig**2))
+
+
+def _gather(state: BodyState, idx: torch.Tensor) -> BodyState:
+    return state.map(lambda a: a[idx])
+
+
+class _Windows:
+    """Random windows (track, start) over a list of tracks."""
+
+    def __init__(self, tracks: list[PersonTrack], length: int, rng: np.random.Generator):
+        self.tracks = [t for t in tracks if t.n_frames >= length]
+        if not self.tracks:
+            raise GloProError(f"no training sequence has {length} frames")
+        self.length = length
+        self.rng = rng
+
+    def sample(self, n: int) -> list[tuple[PersonTrack, int]]:
+        out = []
+        for _ in range(n):
+            t = self.tracks[int(self.rng.integers(len(self.tracks)))]
+            out.append((t, int(self.rng.integers(0, t.n_frames - self.length + 1))))
+        return out
+
+
+def _stack_states(items: list[tuple[PersonTrack, int]], offset: int) -> tuple[BodyState, torch.Tensor]:
+    """GT states (B) and T_WC (B,4,4) at frame start+offset of each window."""
+    states = [_gather(t.gt_C, torch.tensor([s + offset])) for t, s in items]
+    st = BodyState(*(torch.cat([getattr(x, f) for x in states]) for f in ("betas", "theta", "r_CH", "q_CH")))
+    T = torch.stack([t.T_WC[s + offset] for t, s in items])
+    return st.map(lambda a: a.float()), T.float()
+
+
+def motion_loss(model: GloPro, items, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    """Motion stage: M noisy GT posteriors, then ``rollout`` predictions; with probability ½ per
+    step the next input is a fresh noisy observation, else the model's own (detached) prediction,
+    so it learns both to predict and to grow its variance while a person is unobserved."""
+    M = cfg.model.motion.history
+    det = cfg.model.variant == "no-cov"
+    hist, Ts = [], []
+    for j in range(M):
+        gt, T = _stack_states(items, j)
+        hist.append(noisy_posterior(gt, gen) if not det else BodyGaussian(noisy_posterior(gt, gen).mean, torch.zeros(gt.betas.shape[0], 85)))
+        Ts.append(T)
+    loss = 0.0
+    for r in range(cfg.rollout):
+        gt, T_k = _stack_states(items, M + r)
+        xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k)
+        loss = loss + nll(xi_M, gt, deterministic=det).mean()
+        observed = torch.rand((), generator=gen) < 0.5
+        nxt = noisy_posterior(gt, gen) if observed else xi_M.detach()
+        if det:
+            nxt = BodyGaussian(nxt.mean, torch.zeros_like(nxt.logvar))
+        hist = hist[1:] + [nxt]
+        Ts = Ts[1:] + [T_k]
+    return loss / cfg.rollout
+
+
+def image_loss(model: GloPro, body: BodyModel, batch, cfg: TrainConfig) -> tuple[torch.Tensor, dict]:
+    """Image stage: NLL of ξ_I against GT, plus the 2D KL and reprojection terms against the
+    detector's Gaussians, plus the shape prior."""
+    obs, gt, K, kp, kp_cov, conf, scale = batch
+    det = cfg.model.variant == "no-cov"
+    xi_I = model.image_model(obs)
+    l_nll = nll(xi_I, gt, deterministic=det).mean()
+    kl, rp = reprojection_terms(body, xi_I, K, kp, kp_cov, conf, scale, deterministic=det)
+    l_b = beta_prior(xi_I).mean()
+    w = cfg.loss
+    total = w.nll * l_nll + w.kl * kl.mean() + w.rp * rp.mean() + w.beta * l_b
+    return total, {"nll": float(l_nll), "kl": float(kl.mean()), "rp": float(rp.mean()), "beta": float(l_b)}
+
+
+def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainConfig, gen) -> torch.Tensor:
+    """Fusion / end-to-end stage: the causal recursion over a window (image prior when a
+    detection exists, motion prior from the last M posteriors, fusion), with random gaps in the
+    detections; NLL of every posterior."""
+    det = cfg.model.variant == "no-cov"
+    M = cfg.model.motion.history
+    hist: list[BodyGaussian] = []
+    Ts: list[torch.Tensor] = []
+    loss = 0.0
+    B = len(items)
+    # a gap of 0-10 frames per window, somewhere after the first frames
+    gap_start = torch.randint(2, cfg.window, (B,), generator=gen)
+    gap_len = torch.randint(0, 11, (B,), generator=gen)
+    for j in range(cfg.window):
+        gt, T_k = _stack_states(items, j)
+        frames = [s + j for _, s in items]
+        o = Observations.batch([obs_by_track[(t.name, t.person)] for t, _ in items], frames, [t.K for t, _ in items])
+        seen = o.found & ~((j >= gap_start) & (j < gap_start + gap_len))
+        if j == 0:
+            seen = torch.ones_like(seen)  # a track starts with a detection
+        xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k) if hist else None
+        xi_I = model.image_model(o.image_input) if seen.any() else None
+        if xi_M is None:
+            post = xi_I
+        else:
+            fused = model.fusion(xi_I, xi_M) if xi_I is not None else xi_M
+            post = _select(seen, fused, xi_M)
+        loss = loss + nll(post, gt, deterministic=det).mean()
+        hist = (hist + [post])[-M:]
+        Ts = (Ts + [T_k])[-M:]
+    return loss / cfg.window
+
+
+def _select(mask: torch.Tensor, a: BodyGaussian, b: BodyGaussian) -> BodyGaussian:
+    """Row-wise ``a`` where mask else ``b``."""
+
+    def pick(x, y):
+        m = mask.view(-1, *([1] * (x.dim() - 1)))
+        return torch.where(m, x, y)
+
+    return BodyGaussian(
+        BodyState(*(pick(getattr(a.mean, f), getattr(b.mean, f)) for f in ("betas", "theta", "r_CH", "q_CH"))),
+        pick(a.logvar, b.logvar),
+    )
+
+
+def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
+    """Run one stage; returns the checkpoint path."""
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    body = load_body_model()
+    out = Path(cfg.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    start_epoch = 0
+    opt_state = None
+    if cfg.resume and out.is_file():
+        model, extra = load_checkpoint(out)
+        start_epoch = int(extra.get("epoch", 0))
+        opt_path = out.with_suffix(".optim.pt")
+        opt_state = torch.load(opt_path, weights_only=True) if opt_path.is_file() else None
+        log(f"resuming {out} after epoch {start_epoch}")
+    elif cfg.init:
+        model, _ = load_checkpoint(cfg.init)
+        # the stage's variant decides the ablation switches of the loaded model
+        model.cfg = GloProConfig.from_dict({**model.cfg.to_dict(), "variant": cfg.model.variant})
+        model.motion_model.cfg = model.cfg.motion
+        model.image_model.cfg = model.cfg.image
+        model.image_model.regressor.cfg = model.cfg.image
+    else:
+        model = GloPro(cfg.model)
+    model.to(cfg.device)
+
+    files = sequence_files(cfg.data_root, cfg.train_split)
+    if not files:
+        raise GloProError(f"no sequences in {cfg.data_root}/sequenceFiles/{cfg.train_split}")
+    tracks = [t for f in files for t in load_tracks(f, body)]
+    params = _stage_parameters(model, cfg.stage)
+    opt = torch.optim.Adam(params, lr=cfg.lr)
+    if opt_state is not None:
+        opt.load_state_dict(opt_state)
+
+    obs = None
+    if cfg.stage in ("image", "fusion", "end2end"):
+        obs = {(t.name, t.person): load_observations(cfg.data_root, t, cfg.observations) for t in tracks}
+    length = (cfg.model.motion.history + cfg.rollout) if cfg.stage == "motion" else cfg.window
+    windows = _Windows(tracks, 1 if cfg.stage == "image" else length, rng)
+
+    log_path = out.with_suffix(".csv")
+    new_log = not (cfg.resume and log_path.is_file())
+    with open(log_path, "a" if not new_log else "w", newline="") as fh:
+        writer = csv.writer(fh)
+        if new_log:
+            writer.writerow(["epoch", "step", "loss", "seconds", "stage"])
+        t0 = time.time()
+        for epoch in range(start_epoch, cfg.epochs):
+            model.train()
+            running = []
+            for step in range(cfg.steps_per_epoch):
+                if cfg.stage == "motion":
+                    loss = motion_loss(model, windows.sample(cfg.batch), cfg, gen)
+                elif cfg.stage == "image":
+                    batch = Observations.training_batch(obs, windows, cfg.batch, body)
+                    loss, _ = image_loss(model, body, batch, cfg)
+                else:
+                    loss = fusion_loss(model, body, windows.sample(cfg.batch), obs, cfg, gen)
+                if not torch.isfinite(loss):
+                    raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
+                opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(params, 5.0)
+                opt.step()
+                running.append(loss.item())
+            mean = float(np.mean(running))
+            writer.writerow([epoch + 1, (epoch + 1) * cfg.steps_per_epoch, f"{mean:.5f}", f"{time.time() - t0:.1f}", cfg.stage])
+            fh.flush()
+            log(f"epoch {epoch + 1}/{cfg.epochs} {cfg.stage} loss {mean:.4f} ({time.time() - t0:.0f} s)")
+            save_checkpoint(out, model, {"epoch": epoch + 1, "train_config": cfg.to_dict(), "stage": cfg.stage})
+            torch.save(opt.state_dict(), out.with_suffix(".optim.pt"))
+    return out
+
+
+def _stage_parameters(model: GloPro, stage: str) -> list[torch.nn.Parameter]:
+    if stage == "image":
+        return list(model.image_model.parameters())
+    if stage == "motion":
+        return list(model.motion_model.parameters())
+    if stage == "fusion":  # image model frozen (paper Sec. VI): fusion and motion model train
+        for p in model.image_model.parameters():
+            p.requires_grad_(False)
+        return list(model.fusion.parameters()) + list(model.motion_model.parameters())
+    return list(model.parameters())
+
+
+def describe(cfg: TrainConfig) -> str:
+    return json.dumps(cfg.to_dict(), indent=2)
