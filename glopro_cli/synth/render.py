@@ -4,16 +4,12 @@ distant buildings, sky, and box-shaped occluders. World: Y up; cameras OpenCV.""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
 from ..geometry.camera import Intrinsics
+from ..io.raster import LIGHT_W, NEAR, SUBPIX, Mesh, paint_meshes
 
-NEAR = 0.15  # metres
-SUBPIX = 4  # fixed-point bits for fillConvexPoly
-LIGHT_W = np.array([0.35, 0.85, 0.4]) / np.linalg.norm([0.35, 0.85, 0.4])  # towards the sun
 
 # body parts by the SMPL joint that dominates a vertex's skinning
 _PART_OF_JOINT = {
@@ -25,15 +21,6 @@ _PART_OF_JOINT = {
 
 SKIN_TONES = np.array([[224, 189, 160], [198, 146, 110], [160, 110, 80], [110, 72, 50], [241, 210, 185]])
 HAIR = np.array([[30, 25, 20], [70, 45, 25], [140, 100, 60], [200, 170, 110], [90, 90, 90]])
-
-
-@dataclass
-class Mesh:
-    """A triangle mesh in world coordinates with one RGB colour (0-255) per face."""
-
-    vertices: np.ndarray  # (V,3)
-    faces: np.ndarray  # (F,3)
-    face_colors: np.ndarray  # (F,3) float
 
 
 def person_face_colors(weights: np.ndarray, v_template: np.ndarray, faces: np.ndarray, head_joint_y: float,
@@ -168,39 +155,5 @@ class Renderer:
         K = self.K
         img = np.empty((K.height, K.width, 3), np.uint8)
         self._background(img, T_CW)
-        R, t = T_CW[:3, :3], T_CW[:3, 3]
-        cam_W = -R.T @ t
-        tris, cols, depth = [], [], []
-        for mesh in list(self.bg.buildings) + list(meshes):
-            v = mesh.vertices
-            f = mesh.faces
-            a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-            n = np.cross(b - a, c - a)
-            nn = np.linalg.norm(n, axis=1, keepdims=True)
-            n = n / np.maximum(nn, 1e-12)
-            front = (n * (cam_W - a)).sum(1) > 0  # back-face culling
-            v_C = v @ R.T + t
-            tri_C = v_C[f[front]]
-            ok = (tri_C[..., 2] > NEAR).all(1)
-            tri_C = tri_C[ok]
-            if len(tri_C) == 0:
-                continue
-            shade = self.ambient + (1 - self.ambient) * np.clip(n[front][ok] @ LIGHT_W, 0, 1)
-            tris.append(self._project(tri_C))
-            cols.append(np.clip(mesh.face_colors[front][ok] * shade[:, None], 0, 255))
-            depth.append(tri_C[..., 2].mean(1))
-        if tris:
-            uv = np.concatenate(tris)
-            col = np.concatenate(cols)
-            d = np.concatenate(depth)
-            # keep triangles that touch the image
-            inside = (uv[..., 0].max(1) >= 0) & (uv[..., 0].min(1) < K.width) & (uv[..., 1].max(1) >= 0) & (
-                uv[..., 1].min(1) < K.height
-            )
-            uv, col, d = uv[inside], col[inside], d[inside]
-            order = np.argsort(-d, kind="stable")
-            pts = np.round(uv[order] * (1 << SUBPIX)).astype(np.int32)
-            col = col[order]
-            for p, cc in zip(pts, col.tolist()):
-                cv2.fillConvexPoly(img, p, cc, cv2.LINE_8, SUBPIX)
+        paint_meshes(img, list(self.bg.buildings) + list(meshes), K, T_CW, self.ambient)
         return img

@@ -1,0 +1,129 @@
+"""Exports of a tracks file: per-frame PLY meshes coloured by each vertex's positional standard
+deviation (with a legend PNG), and smplx-ready NPZ parameters."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from ..body.model import BodyModel
+from ..body.propagation import propagate_vertices
+from ..body.state import BodyState
+from ..errors import GloProError
+from ..geometry.rotations import quat_to_rotvec
+from .atomic import atomic_path
+from .mesh import write_ply
+
+COLORMAP = cv2.COLORMAP_TURBO
+
+
+def track_states(track: dict, rows: np.ndarray) -> tuple[BodyState, torch.Tensor]:
+    """Camera-frame states (R) and 85 variances (R,85) of the chosen rows of a track."""
+    c = {k.split("/", 1)[1]: torch.as_tensor(v[rows]) for k, v in track.items() if k.startswith("camera/")}
+    state = BodyState(c["betas"], c["body_pose"], c["root"], c["global_orient"])
+    R = len(rows)
+    var = torch.cat([c["betas_var"], c["body_pose_var"].reshape(R, 69), c["transl_var"], c["global_orient_var"]], 1)
+    return state, var
+
+
+def vertex_std(cov: torch.Tensor) -> torch.Tensor:
+    """Positional standard deviation of each vertex, sqrt(tr Σ / 3) (RMS over the axes), metres."""
+    return (torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1) / 3).clamp_min(0).sqrt()
+
+
+def colors_for(std: np.ndarray, vmax: float) -> np.ndarray:
+    """RGB uint8 (N,3) of standard deviations through the colormap, 0 .. vmax."""
+    x = np.clip(std / max(vmax, 1e-9), 0, 1)
+    bgr = cv2.applyColorMap((x * 255).astype(np.uint8)[:, None], COLORMAP)[:, 0]
+    return bgr[:, ::-1].copy()
+
+
+def write_legend(path: Path, vmax: float) -> None:
+    """A colour bar from 0 to vmax (in cm), PNG."""
+    h, w = 300, 90
+    img = np.full((h + 40, w + 70, 3), 255, np.uint8)
+    ramp = cv2.applyColorMap(np.linspace(255, 0, h).astype(np.uint8)[:, None].repeat(w // 3, 1), COLORMAP)
+    img[20 : 20 + h, 10 : 10 + w // 3] = ramp
+    for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
+        y = int(20 + (1 - frac) * (h - 1))
+        cv2.line(img, (10 + w // 3, y), (16 + w // 3, y), (0, 0, 0), 1)
+        cv2.putText(img, f"{frac * vmax * 100:.1f} cm", (20 + w // 3, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+    cv2.putText(img, "vertex std", (8, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+    with atomic_path(path, suffix=".part.png") as tmp:
+        if not cv2.imwrite(str(tmp), img):
+            raise GloProError("cannot write the legend", path)
+
+
+def export_ply(
+    data: dict,
+    body: BodyModel,
+    out_dir: Path,
+    frames: tuple[int, int] | None = None,
+    tracks: list[int] | None = None,
+    frame: str = "camera",
+    vmax: float | None = None,
+) -> int:
+    """One PLY per track and frame (``track<id>_frame<k>.ply``), coloured by vertex std; returns
+    the number of meshes. The colour scale (0 .. vmax metres; default: the 99th percentile over
+    everything exported) is in each PLY's comments and in ``legend.png``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if frame not in ("camera", "world"):
+        raise GloProError(f"--frame must be camera or world, not '{frame}'")
+    jobs = []
+    for tid, tr in data["tracks"].items():
+        if tracks is not None and tid not in tracks:
+            continue
+        fi = tr["frame_index"]
+        sel = np.ones(len(fi), bool) if frames is None else (fi >= frames[0]) & (fi < frames[1])
+        if sel.any():
+            jobs.append((tid, tr, np.nonzero(sel)[0]))
+    results = []
+    for tid, tr, rows in jobs:
+        for chunk in np.array_split(rows, max(1, len(rows) // 32)):
+            state, var = track_states(tr, chunk)
+            with torch.inference_mode():
+                verts, cov = propagate_vertices(body, state.map(lambda a: a.float()), var.float())
+            if frame == "world":
+                T = torch.as_tensor(data["frames"]["T_WC"][tr["frame_index"][chunk]], dtype=torch.float32)
+                if not torch.isfinite(T).all():
+                    raise GloProError("some frames have no camera pose: export them with --frame camera")
+                R, t = T[:, :3, :3], T[:, :3, 3]
+                verts = verts @ R.transpose(1, 2) + t[:, None]
+                cov = R[:, None] @ cov @ R[:, None].transpose(-1, -2)
+            std = vertex_std(cov).numpy()
+            for j, r in enumerate(chunk):
+                results.append((tid, int(tr["frame_index"][r]), bool(tr["observed"][r]), verts[j].numpy(), std[j]))
+    if not results:
+        raise GloProError("nothing to export: no track has rows in the chosen frames")
+    scale = vmax if vmax else float(np.percentile(np.concatenate([r[4] for r in results]), 99))
+    for tid, k, observed, v, std in results:
+        write_ply(
+            out_dir / f"track{tid:03d}_frame{k:06d}.ply", v, body.faces, colors_for(std, scale),
+            comments=[f"glopro track {tid} frame {k} ({frame} frame, metres, {'observed' if observed else 'motion only'})",
+                      f"vertex colour: positional std sqrt(tr(Sigma)/3), colormap turbo, 0 m .. {scale:.5f} m",
+                      f"std_min {std.min():.5f} std_max {std.max():.5f}"],
+        )  # fmt: skip
+    write_legend(out_dir / "legend.png", scale)
+    return len(results)
+
+
+def export_npz(data: dict, body: BodyModel, out: Path) -> int:
+    """smplx-ready parameters per track: ``track<id>_{camera,world}_{global_orient, body_pose,
+    betas, transl}`` (axis-angle, SMPL's transl) plus ``track<id>_frame_index``."""
+    arrays = {}
+    for tid, tr in data["tracks"].items():
+        p = f"track{tid:03d}"
+        arrays[f"{p}_frame_index"] = tr["frame_index"]
+        T = len(tr["frame_index"])
+        for frame in ("camera", "world"):
+            go = tr[f"{frame}/global_orient"]
+            arrays[f"{p}_{frame}_global_orient"] = quat_to_rotvec(torch.as_tensor(go)).numpy()
+            arrays[f"{p}_{frame}_body_pose"] = quat_to_rotvec(torch.as_tensor(tr["camera/body_pose"])).numpy().reshape(T, 69)
+            arrays[f"{p}_{frame}_betas"] = tr["camera/betas"]
+            arrays[f"{p}_{frame}_transl"] = tr[f"{frame}/transl"]
+    with atomic_path(out, suffix=".part.npz") as tmp:
+        np.savez(tmp, **arrays)
+    return len(data["tracks"])

@@ -1,0 +1,198 @@
+"""The tracks file (HDF5, schema ``glopro-tracks`` version 1; documented in the README).
+
+    /                      attrs: format, format_version, glopro_version, created_utc,
+                           intrinsics (JSON), fps, video_width, video_height, video,
+                           body_model, body_model_sha256, weights, weights_sha256, config (JSON),
+                           complete (bool), frames_done, dropped_nonfinite
+    /frames/timestamp      (F,)      seconds
+    /frames/T_WC           (F,4,4)   camera pose in the world, NaN where no pose
+    /frames/pose_valid     (F,)      bool
+    /tracks/<id>/frame_index (T,) int, timestamp (T,), observed (T,) bool (False: motion only),
+                 bbox (T,4) px, keypoints2d (T,33,3) x, y px and visibility (0 when unobserved)
+    /tracks/<id>/camera/   betas (T,10), body_pose (T,23,4) xyzw, global_orient (T,4) xyzw = q_CH,
+                           transl (T,3) = SMPL's transl (r_CH − J_0(β)), root (T,3) = r_CH,
+                           and the diagonal variances betas_var (T,10), body_pose_var (T,23,3)
+                           rad², global_orient_var (T,3) rad², transl_var (T,3) m² (= root's)
+    /tracks/<id>/world/    transl (T,3) (SMPL's, world), root (T,3), global_orient (T,4) = q_WH,
+                           transl_cov (T,3,3), global_orient_cov (T,3,3) rad² (left perturbation
+                           in W), joints (T,45,3), joints_cov (T,45,3,3)
+
+The file is written under ``<name>.partial`` and renamed when complete; every flush leaves a
+readable file, and ``/_resume`` holds what a resumed run needs to continue identically.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from datetime import datetime, timezone
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from .. import __version__
+from ..errors import GloProError
+
+FORMAT = "glopro-tracks"
+FORMAT_VERSION = 1
+
+TRACK_FIELDS = {
+    "frame_index": ((), np.int64),
+    "timestamp": ((), np.float64),
+    "observed": ((), np.bool_),
+    "bbox": ((4,), np.float32),
+    "keypoints2d": ((33, 3), np.float32),
+    "camera/betas": ((10,), np.float32),
+    "camera/betas_var": ((10,), np.float32),
+    "camera/body_pose": ((23, 4), np.float32),
+    "camera/body_pose_var": ((23, 3), np.float32),
+    "camera/global_orient": ((4,), np.float32),
+    "camera/global_orient_var": ((3,), np.float32),
+    "camera/transl": ((3,), np.float32),
+    "camera/transl_var": ((3,), np.float32),
+    "camera/root": ((3,), np.float32),
+    "world/transl": ((3,), np.float32),
+    "world/root": ((3,), np.float32),
+    "world/transl_cov": ((3, 3), np.float32),
+    "world/global_orient": ((4,), np.float32),
+    "world/global_orient_cov": ((3, 3), np.float32),
+    "world/joints": ((45, 3), np.float32),
+    "world/joints_cov": ((45, 3, 3), np.float32),
+}
+
+
+def partial_path(path: Path) -> Path:
+    return path.with_name(path.name + ".partial")
+
+
+class TracksWriter:
+    """Appends frames and track rows; ``checkpoint`` flushes; ``finish`` renames into place."""
+
+    def __init__(self, path: str | Path, meta: dict, n_frames_hint: int = 0, resume: bool = False):
+        self.path = Path(path)
+        self.tmp = partial_path(self.path)
+        if not self.path.parent.is_dir():
+            raise GloProError("output folder does not exist", self.path.parent)
+        try:
+            if resume:
+                if not self.tmp.is_file():
+                    raise GloProError(f"nothing to resume: {self.tmp.name} does not exist", self.path)
+                self.f = h5py.File(self.tmp, "r+")
+                if self.f.attrs.get("format") != FORMAT:
+                    raise GloProError("the partial file is not a glopro tracks file", self.tmp)
+            else:
+                self.f = h5py.File(self.tmp, "w")
+                self._create(meta)
+        except OSError as e:
+            raise GloProError(f"cannot write output ({e})", self.tmp) from None
+
+    def _create(self, meta: dict) -> None:
+        a = self.f.attrs
+        a["format"] = FORMAT
+        a["format_version"] = FORMAT_VERSION
+        a["glopro_version"] = __version__
+        a["created_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        a["complete"] = False
+        a["frames_done"] = 0
+        for k, v in meta.items():
+            a[k] = json.dumps(v) if isinstance(v, (dict, list)) else v
+        fr = self.f.create_group("frames")
+        fr.create_dataset("timestamp", (0,), np.float64, maxshape=(None,), chunks=(1024,))
+        fr.create_dataset("T_WC", (0, 4, 4), np.float64, maxshape=(None, 4, 4), chunks=(256, 4, 4))
+        fr.create_dataset("pose_valid", (0,), np.bool_, maxshape=(None,), chunks=(1024,))
+        self.f.create_group("tracks")
+
+    @property
+    def frames_done(self) -> int:
+        return int(self.f.attrs["frames_done"])
+
+    def resume_state(self) -> dict | None:
+        if "_resume" not in self.f:
+            return None
+        return torch.load(io.BytesIO(self.f["_resume"][()].tobytes()), weights_only=True)
+
+    def add_frames(self, timestamps: np.ndarray, T_WC: np.ndarray, valid: np.ndarray) -> None:
+        fr = self.f["frames"]
+        n = fr["timestamp"].shape[0]
+        m = len(timestamps)
+        for name, data in (("timestamp", timestamps), ("T_WC", T_WC), ("pose_valid", valid)):
+            ds = fr[name]
+            ds.resize(n + m, axis=0)
+            ds[n:] = data
+
+    def add_rows(self, track_id: int, rows: dict[str, np.ndarray]) -> None:
+        """Append rows (each field (R, ...)) to track ``track_id``."""
+        name = str(track_id)
+        tracks = self.f["tracks"]
+        if name not in tracks:
+            g = tracks.create_group(name)
+            for field, (shape, dtype) in TRACK_FIELDS.items():
+                g.create_dataset(field, (0, *shape), dtype, maxshape=(None, *shape), chunks=(64, *shape))
+        g = tracks[name]
+        R = len(rows["frame_index"])
+        for field in TRACK_FIELDS:
+            ds = g[field]
+            n = ds.shape[0]
+            ds.resize(n + R, axis=0)
+            ds[n:] = rows[field]
+
+    def checkpoint(self, frames_done: int, state: dict, dropped_nonfinite: int = 0) -> None:
+        """Flush so the partial file is readable, with the state a resumed run continues from."""
+        buf = io.BytesIO()
+        torch.save(state, buf)
+        if "_resume" in self.f:
+            del self.f["_resume"]
+        self.f.create_dataset("_resume", data=np.frombuffer(buf.getvalue(), np.uint8))
+        self.f.attrs["frames_done"] = frames_done
+        self.f.attrs["dropped_nonfinite"] = dropped_nonfinite
+        self.f.flush()
+
+    def truncate_after(self, frames_done: int) -> None:
+        """Drop frames and rows written beyond ``frames_done`` (a run killed between flushes)."""
+        fr = self.f["frames"]
+        for name in ("timestamp", "T_WC", "pose_valid"):
+            fr[name].resize(min(fr[name].shape[0], frames_done), axis=0)
+        for name in list(self.f["tracks"]):
+            g = self.f["tracks"][name]
+            keep = int((g["frame_index"][()] < frames_done).sum())
+            for field in TRACK_FIELDS:
+                g[field].resize(keep, axis=0)
+            if keep == 0:
+                del self.f["tracks"][name]
+
+    def finish(self, frames_done: int, dropped_nonfinite: int = 0) -> None:
+        if "_resume" in self.f:
+            del self.f["_resume"]
+        self.f.attrs["frames_done"] = frames_done
+        self.f.attrs["dropped_nonfinite"] = dropped_nonfinite
+        self.f.attrs["complete"] = True
+        self.f.close()
+        os.replace(self.tmp, self.path)
+
+    def close(self) -> None:
+        try:
+            self.f.close()
+        except Exception:
+            pass
+
+
+def read_tracks(path: str | Path) -> dict:
+    """The whole file as nested dicts of numpy arrays plus ``attrs``; validates the format."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != FORMAT:
+                raise GloProError(f"not a {FORMAT} file", path)
+            out = {"attrs": {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}}
+            out["frames"] = {k: f["frames"][k][()] for k in f["frames"]}
+            tracks = {}
+            for tid in f["tracks"]:
+                g = f["tracks"][tid]
+                tracks[int(tid)] = {field: g[field][()] for field in TRACK_FIELDS}
+            out["tracks"] = dict(sorted(tracks.items()))
+            return out
+    except OSError as e:
+        raise GloProError(f"not a readable HDF5 file ({e})", path) from None

@@ -1,0 +1,261 @@
+"""`glopro track`: video + intrinsics + camera trajectory -> tracks file (HDF5).
+
+io → detect → models → tracking → io: frames are decoded in a background thread, detected,
+tracked causally, converted to camera- and world-frame outputs and appended to the HDF5 file,
+which is flushed (with the tracker's state) every ``flush_every`` frames, so that an
+interrupted run leaves a valid partial file that ``--resume`` continues identically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from ..body.model import BodyModel, load_body_model, sha256_of
+from ..body.propagation import propagate_joints
+from ..errors import GloProError
+from ..geometry.rotations import quat_product, rotmat_to_quat
+from ..io import video as video_io
+from ..io.hdf5_tracks import TracksWriter, partial_path
+from ..io.intrinsics import intrinsics_to_dict, read_intrinsics
+from ..io.tum import read_tum
+from ..models.gaussian import BodyGaussian
+from ..models.glopro import load_checkpoint
+from ..paths import weights_dir
+from .tracker import FrameResult, Tracker, TrackerConfig
+
+
+@dataclass
+class TrackOptions:
+    image_model: str = "lift"  # lift | hmr
+    weights: str | None = None  # default: weights/glopro_<image_model>.pt
+    body_model: str | None = None
+    device: str = "cpu"
+    fps: float | None = None  # default: the container's
+    start_time: float | None = None  # timestamp of frame 0; default: the trajectory's first
+    time_offset: float = 0.0
+    pose_tolerance: float = 0.05  # s beyond the trajectory's ends
+    static_camera: bool = False
+    detections: str | None = None
+    tiles: str = "auto"
+    max_people: int = 8
+    flush_every: int = 100
+    max_age: int = 45
+    min_hits: int = 3
+    resume: bool = False
+    threads: int = 1  # torch intra-op threads: the per-frame ops are small, and a second thread
+    # mostly waits (measured: 28 vs 4 frames/s on 2 busy cores); the other core decodes/detects
+
+
+def default_weights(kind: str) -> Path:
+    return weights_dir() / f"glopro_{kind}.pt"
+
+
+def frame_poses(opts: TrackOptions, poses: Path | None, n_frames: int, fps: float):
+    """Timestamps (F,), T_WC (F,4,4) with NaN where unknown, validity (F,)."""
+    if poses is None:
+        if not opts.static_camera:
+            raise GloProError("no camera trajectory: pass --poses traj.txt, or --static-camera for a fixed camera")
+        t0 = opts.start_time or 0.0
+        ts = t0 + opts.time_offset + np.arange(n_frames) / fps
+        return ts, np.broadcast_to(np.eye(4), (n_frames, 4, 4)).copy(), np.ones(n_frames, bool)
+    traj = read_tum(poses)
+    t0 = traj.timestamps[0] if opts.start_time is None else opts.start_time
+    ts = t0 + opts.time_offset + np.arange(n_frames) / fps
+    T, valid = traj.at(ts, opts.pose_tolerance)
+    return ts, T, valid
+
+
+def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndarray) -> dict[str, np.ndarray]:
+    """HDF5 fields (R, ...) of result rows: camera-frame state and variances, world-frame root
+    with full covariances, and the 45 joints in the world with their 3×3 covariances."""
+    g = BodyGaussian.cat([r.posterior for r in rows]).map(lambda a: a.float())
+    m, var = g.mean, g.var
+    R_ = len(rows)
+    T = torch.as_tensor(np.stack([r.T_WC for r in rows]), dtype=torch.float32)
+    bad = ~torch.isfinite(T).all(-1).all(-1)
+    T = torch.where(bad[:, None, None], torch.eye(4), T)
+    Rw, tw = T[:, :3, :3], T[:, :3, 3]
+    tens = body.tensors(torch.float32)
+    J0 = tens["J_template"][0] + m.betas @ tens["dJ_dbetas"][0].T
+    j_mean, j_cov = propagate_joints(body, m, var)
+    root_W = (Rw @ m.r_CH[..., None])[..., 0] + tw
+    v = var.numpy()
+    world = {
+        "world/root": root_W,
+        "world/transl": root_W - J0,
+        "world/transl_cov": Rw @ torch.diag_embed(var[:, 79:82]) @ Rw.transpose(1, 2),
+        "world/global_orient": quat_product(rotmat_to_quat(Rw), m.q_CH),
+        "world/global_orient_cov": Rw @ torch.diag_embed(var[:, 82:85]) @ Rw.transpose(1, 2),
+        "world/joints": j_mean @ Rw.transpose(1, 2) + tw[:, None],
+        "world/joints_cov": Rw[:, None] @ j_cov @ Rw[:, None].transpose(-1, -2),
+    }
+    out = {k: val.numpy().copy() for k, val in world.items()}
+    for k in out:  # frames without a camera pose have no world-frame values
+        out[k][bad.numpy()] = np.nan
+    out.update({
+        "frame_index": np.array([r.frame for r in rows], np.int64),
+        "timestamp": timestamps[[r.frame for r in rows]],
+        "observed": np.array([r.observed for r in rows]),
+        "bbox": np.stack([r.bbox for r in rows]).astype(np.float32),
+        "keypoints2d": np.stack([r.keypoints2d for r in rows]).astype(np.float32),
+        "camera/betas": m.betas.numpy(),
+        "camera/betas_var": v[:, 0:10],
+        "camera/body_pose": m.theta.numpy(),
+        "camera/body_pose_var": v[:, 10:79].reshape(R_, 23, 3),
+        "camera/global_orient": m.q_CH.numpy(),
+        "camera/global_orient_var": v[:, 82:85],
+        "camera/transl": (m.r_CH - J0).numpy(),
+        "camera/transl_var": v[:, 79:82],
+        "camera/root": m.r_CH.numpy(),
+    })  # fmt: skip
+    return out
+
+
+class _Interrupt:
+    """SIGINT/SIGTERM set a flag; the frame loop stops at a frame boundary."""
+
+    def __init__(self):
+        self.hit = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self._old[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        self.hit = signal.Signals(signum).name
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def _detection_source(opts: TrackOptions, info):
+    if opts.detections:
+        from ..detect.sources import DetectionsJsonSource
+
+        return DetectionsJsonSource(opts.detections)
+    from ..detect.sources import BlazePoseSource
+
+    return BlazePoseSource(tiles=opts.tiles, max_people=opts.max_people)
+
+
+def run_track(
+    video: Path,
+    out: Path,
+    intrinsics: Path,
+    poses: Path | None,
+    opts: TrackOptions,
+    progress: Callable[[int, int], None] | None = None,
+    log: Callable[[str], None] = lambda m: None,
+) -> dict:
+    """Track every person in ``video``; write ``out`` (HDF5). Returns the run's summary."""
+    torch.set_num_threads(max(1, opts.threads))
+    info = video_io.probe(video)
+    fps = opts.fps or info.fps
+    if not fps or fps <= 0:
+        raise GloProError("the video does not state its frame rate; pass --fps", video)
+    K = read_intrinsics(intrinsics, (info.width, info.height))
+    n_expected = info.frame_count if info.frame_count > 0 else 0
+    ts, T_WC, pose_valid = frame_poses(opts, poses, max(n_expected, 1), fps)
+    if poses is not None and not pose_valid.all():
+        log(f"warning: {int((~pose_valid).sum())} of {len(pose_valid)} frames lie outside the trajectory "
+            f"(beyond {opts.pose_tolerance} s): they are tracked in the camera frame and flagged")  # fmt: skip
+    body = load_body_model(opts.body_model)
+    weights = Path(opts.weights) if opts.weights else default_weights(opts.image_model)
+    model, _ = load_checkpoint(weights, map_location=opts.device)
+    if model.cfg.image.kind != opts.image_model:
+        raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
+    tracker = Tracker(model, body, K, TrackerConfig(max_age=opts.max_age, min_hits=opts.min_hits))
+    source = _detection_source(opts, info)
+    meta = {
+        "intrinsics": intrinsics_to_dict(K), "fps": fps, "video": str(video), "video_width": info.width,
+        "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,
+        "weights": weights.name, "weights_sha256": sha256_of(weights),
+        "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": dataclasses.asdict(tracker.cfg)},
+    }  # fmt: skip
+    if not opts.resume and partial_path(out).exists():
+        partial_path(out).unlink()
+    writer = TracksWriter(out, meta, resume=opts.resume)
+    start = 0
+    if opts.resume:
+        start = writer.frames_done
+        writer.truncate_after(start)
+        state = writer.resume_state()
+        if state is not None:
+            tracker.load_state_dict(state)
+        log(f"resuming at frame {start}")
+    pending: dict[int, list[FrameResult]] = {}
+    frames_buf: list[int] = []
+    stats = {"observed": 0, "predicted": 0}
+    t_start = time.perf_counter()
+    k = start - 1
+    done = False
+
+    def flush(upto: int) -> None:
+        for tid, rows in sorted(pending.items()):
+            writer.add_rows(tid, rows_to_fields(body, rows, ts))
+        pending.clear()
+        if frames_buf:
+            idx = np.array(frames_buf)
+            writer.add_frames(ts[idx], np.where(pose_valid[idx, None, None], T_WC[idx], np.nan), pose_valid[idx])
+            frames_buf.clear()
+        writer.checkpoint(upto, tracker.state_dict(), tracker.dropped_nonfinite)
+
+    try:
+        with _Interrupt() as intr, torch.inference_mode():
+            for k, _t, image in video_io.frames(video, start=start):
+                if k >= len(ts):  # the container under-reported its length: extend the clock
+                    extra = np.arange(len(ts), k + 1)
+                    ts = np.concatenate([ts, ts[0] + extra / fps])
+                    T2, v2 = (frame_poses(opts, poses, k + 1, fps)[1:]) if poses is not None else (
+                        np.broadcast_to(np.eye(4), (k + 1, 4, 4)).copy(), np.ones(k + 1, bool))  # fmt: skip
+                    T_WC, pose_valid = T2, v2
+                if k % opts.flush_every == 0 and hasattr(source, "reset"):
+                    source.reset()  # the same detector state at every flush, so resumed runs match
+                dets = source(k, image)
+                for tid, row in tracker.step(k, dets, T_WC[k] if pose_valid[k] else None):
+                    pending.setdefault(tid, []).append(row)
+                    stats["observed" if row.observed else "predicted"] += 1
+                frames_buf.append(k)
+                if progress:
+                    progress(k + 1, len(ts))
+                if (k + 1) % opts.flush_every == 0:
+                    flush(k + 1)
+                if intr.hit:
+                    flush(k + 1)
+                    writer.close()
+                    raise GloProError(
+                        f"interrupted ({intr.hit}) after frame {k}; the partial result is in "
+                        f"{partial_path(out).name}: continue with --resume", out
+                    )
+            n_frames = k + 1
+            if n_expected and n_frames < n_expected - 1:
+                log(f"warning: the video ended at frame {n_frames} of {n_expected} (decoding failed): the output covers the decoded frames")
+            tracker.flush_pending()
+            flush(n_frames)
+            writer.finish(n_frames, tracker.dropped_nonfinite)
+            done = True
+    finally:
+        if not done:
+            writer.close()
+    elapsed = time.perf_counter() - t_start
+    return {
+        "output": str(out),
+        "frames": n_frames,
+        "tracks": int(tracker.next_id),
+        "observed": stats["observed"],
+        "predicted": stats["predicted"],
+        "dropped_nonfinite": tracker.dropped_nonfinite,
+        "fps": round((n_frames - start) / max(elapsed, 1e-9), 2),
+        "pose_valid_frames": int(pose_valid[:n_frames].sum()),
+    }
