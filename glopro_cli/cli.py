@@ -25,6 +25,8 @@ app = typer.Typer(
 )
 body_app = typer.Typer(help="Inspect and pose the body model.", no_args_is_help=True)
 app.add_typer(body_app, name="body")
+models_app = typer.Typer(help="Fetch and list the third-party detector models.", no_args_is_help=True)
+app.add_typer(models_app, name="models")
 
 _DEBUG = {"on": False}
 
@@ -195,6 +197,189 @@ def _prepare_observations(cfg, source: str) -> None:
         for f in files:
             build_observations(f, source, detector, seed=cfg.seed)
             bar.advance(task)
+
+
+def _progress():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err)
+
+
+@app.command("detect")
+def detect(
+    video: Path = typer.Argument(..., help="Input video (anything OpenCV reads)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output detections JSON."),
+    every: int = typer.Option(1, "--every", min=1, help="Process every N-th frame (others are absent from the JSON)."),
+    max_people: int = typer.Option(8, "--max-people", min=1, help="At most this many people per frame."),
+    tiles: str = typer.Option("auto", "--tiles", help="auto | off | N: detector tiles down to N pixels (for small people)."),
+):
+    """Person boxes and 33 BlazePose keypoints with covariances per frame, as a detections JSON."""
+    from .detect.run import detect_video, parse_tiles
+
+    tiles_value = parse_tiles(tiles)
+    with _progress() as bar:
+        task = bar.add_task(f"detect {video.name}", total=None)
+        summary = detect_video(video, out, every=every, max_people=max_people, tiles=tiles_value,
+                               start=lambda n: bar.update(task, total=n or None),
+                               advance=lambda n: bar.advance(task, n))  # fmt: skip
+    err.print(f"wrote {out} ({summary['processed']} frames, {summary['detections']} detections)")
+
+
+@models_app.command("fetch")
+def models_fetch(force: bool = typer.Option(False, "--force", help="Download again even if the files are fine.")):
+    """Download the BlazePose models (from the PyPI wheel mediapipe==0.10.14) into the user cache."""
+    from .detect.fetch import fetch_models, model_status
+
+    fetch_models(force=force, log=lambda m: err.print(m, highlight=False))
+    for row in model_status():
+        err.print(f"{row['name']}: {row['size']} bytes, sha256 {'ok' if row['sha256_ok'] else 'MISMATCH'}")
+
+
+@models_app.command("list")
+def models_list(as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table.")):
+    """What is in the model cache: name, size, whether its sha256 matches."""
+    from .detect.fetch import model_status
+
+    rows = model_status()
+    if as_json:
+        typer.echo(json.dumps(rows))
+        return
+    for r in rows:
+        state = ("sha256 ok" if r["sha256_ok"] else "sha256 MISMATCH") if r["present"] else "missing"
+        typer.echo(f"{r['name']:28s} {r['size']:>10d} bytes  {state:16s} {r['path']}")
+
+
+export_app = typer.Typer(help="Export a tracks file: PLY meshes, smplx-ready NPZ.", no_args_is_help=True)
+app.add_typer(export_app, name="export")
+
+
+def _frames_range(value: Optional[str]) -> Optional[tuple[int, int]]:
+    if value is None:
+        return None
+    try:
+        a, b = value.split(":")
+        return (int(a) if a else 0, int(b) if b else 1 << 62)
+    except ValueError:
+        raise typer.BadParameter(f"expected START:END frame indices such as 0:100, got {value!r}") from None
+
+
+@app.command("track")
+def track_cmd(
+    video: Path = typer.Argument(..., help="Input video (any format OpenCV reads)."),
+    poses: Optional[Path] = typer.Option(None, "--poses", help="Camera trajectory, TUM format (T_WC)."),
+    intrinsics: Path = typer.Option(..., "--intrinsics", help="Intrinsics JSON or a 3x3 matrix text file."),
+    out: Path = typer.Option(Path("tracks.h5"), "--out", "-o", help="Output tracks file (HDF5)."),
+    image_model: str = typer.Option("lift", "--image-model", help="lift (2D keypoints) | hmr (RGB crops)."),
+    weights: Optional[Path] = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_<image-model>.pt)."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model", help="SMPL .pkl/.npz (default: the open model)."),
+    device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+    fps: Optional[float] = typer.Option(None, "--fps", help="Frame rate (default: the container's)."),
+    start_time: Optional[float] = typer.Option(None, "--start-time", help="Timestamp of frame 0 in the trajectory's clock (default: its first pose)."),
+    time_offset: float = typer.Option(0.0, "--time-offset", help="Seconds added to every frame timestamp."),
+    pose_tolerance: float = typer.Option(0.05, "--pose-tolerance", help="Seconds a frame may lie outside the trajectory."),
+    static_camera: bool = typer.Option(False, "--static-camera", help="No trajectory: the camera is fixed (T_WC = I)."),
+    detections: Optional[Path] = typer.Option(None, "--detections", help="Detections JSON (skips the detector)."),
+    tiles: str = typer.Option("auto", "--tiles", help="Detector tiling: auto | off | N."),
+    max_people: int = typer.Option(8, "--max-people", min=1, help="Most people per frame."),
+    max_age: int = typer.Option(45, "--max-age", min=0, help="Frames a lost person is predicted before the track ends."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+):
+    """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .tracking.run import TrackOptions, run_track
+
+    if image_model not in ("lift", "hmr"):
+        raise typer.BadParameter(f"unknown image model {image_model!r}", param_hint="--image-model")
+    opts = TrackOptions(
+        image_model=image_model, weights=str(weights) if weights else None,
+        body_model=str(body_model) if body_model else None, device=device, fps=fps, start_time=start_time,
+        time_offset=time_offset, pose_tolerance=pose_tolerance, static_camera=static_camera,
+        detections=str(detections) if detections else None, tiles=tiles, max_people=max_people,
+        max_age=max_age, resume=resume,
+    )  # fmt: skip
+    with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                  TimeRemainingColumn(), console=err) as bar:  # fmt: skip
+        task = bar.add_task("track", total=None, rate="")
+        t0 = [None]
+
+        def progress(k, n):
+            import time as _time
+
+            t0[0] = t0[0] or (_time.perf_counter(), k)
+            dt = _time.perf_counter() - t0[0][0]
+            rate = f"{(k - t0[0][1]) / dt:.1f} frames/s" if dt > 0 else ""
+            bar.update(task, completed=k, total=n, rate=rate)
+
+        summary = run_track(video, out, intrinsics, poses, opts, progress=progress,
+                            log=lambda m: err.print(m, highlight=False))  # fmt: skip
+    err.print(f"wrote {out}: {summary['tracks']} tracks over {summary['frames']} frames "
+              f"({summary['fps']} frames/s)", highlight=False)  # fmt: skip
+    if as_json:
+        typer.echo(json.dumps(summary))
+
+
+@export_app.command("ply")
+def export_ply_cmd(
+    tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5) from glopro track."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
+    frames: Optional[str] = typer.Option(None, "--frames", help="START:END frame range (END excluded)."),
+    tracks: Optional[str] = typer.Option(None, "--tracks", help="Comma-separated track ids."),
+    frame: str = typer.Option("camera", "--frame", help="camera | world coordinates."),
+    vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the colour scale in metres (default: 99th percentile)."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+):
+    """One PLY per track and frame, vertices coloured by their positional standard deviation."""
+    from .body.model import load_body_model
+    from .io.exports import export_ply
+    from .io.hdf5_tracks import read_tracks
+
+    ids = None
+    if tracks:
+        try:
+            ids = [int(x) for x in tracks.split(",")]
+        except ValueError:
+            raise typer.BadParameter("expected comma-separated integers", param_hint="--tracks") from None
+    n = export_ply(read_tracks(tracks_file), load_body_model(body_model), out, _frames_range(frames), ids, frame, vmax)
+    err.print(f"wrote {n} meshes and legend.png to {out}")
+
+
+@export_app.command("npz")
+def export_npz_cmd(
+    tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output .npz."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model"),
+):
+    """smplx-ready parameters (axis-angle global_orient/body_pose, betas, transl) per track."""
+    from .body.model import load_body_model
+    from .io.exports import export_npz
+    from .io.hdf5_tracks import read_tracks
+
+    n = export_npz(read_tracks(tracks_file), load_body_model(body_model), out)
+    err.print(f"wrote {n} tracks to {out}")
+
+
+@app.command("render")
+def render_cmd(
+    tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
+    video: Path = typer.Argument(..., help="The video the tracks came from."),
+    out: Path = typer.Option(Path("overlay.mp4"), "--out", "-o", help="Output video."),
+    vmax: float = typer.Option(0.1, "--vmax", help="Top of the uncertainty colour scale (m)."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model"),
+):
+    """Draw the tracked meshes over the video, coloured by uncertainty, with track ids."""
+    from rich.progress import Progress
+
+    from .body.model import load_body_model
+    from .io.hdf5_tracks import read_tracks
+    from .io.overlay import render_overlay
+
+    with Progress(console=err) as bar:
+        task = bar.add_task("rendering", total=None)
+        n = render_overlay(read_tracks(tracks_file), load_body_model(body_model), video, out,
+                           vmax=vmax, progress=lambda k, total: bar.update(task, completed=k, total=total or None))  # fmt: skip
+    err.print(f"wrote {out} ({n} frames)")
 
 
 def main() -> None:
