@@ -382,6 +382,98 @@ def render_cmd(
     err.print(f"wrote {out} ({n} frames)")
 
 
+@app.command("eval")
+def eval_cmd(
+    dataset: str = typer.Option("synth", "--dataset", help="3dpw | synth (one loader for both)."),
+    root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (3DPW layout)."),
+    split: str = typer.Option("test", "--split", help="Split under sequenceFiles/."),
+    boxes: str = typer.Option("gt", "--boxes", help="gt: detections associated to the GT people; detector: the full tracker."),
+    image_model: str = typer.Option("lift", "--image-model", help="lift | hmr."),
+    variant: str = typer.Option("all", "--variant", help="full | no-world | no-cov | all (with the box baseline)."),
+    weights_dir_: Optional[Path] = typer.Option(None, "--weights-dir", help="Folder with glopro_<model>[_<variant>].pt."),
+    smpl_dir: Optional[Path] = typer.Option(None, "--smpl-dir", help="Folder with SMPL_{NEUTRAL,MALE,FEMALE}.pkl (real 3DPW)."),
+    tracks: Optional[Path] = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
+    gt: Optional[Path] = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
+    out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
+):
+    """Run the causal tracker on a benchmark (or evaluate a tracks file) and write CSV/Markdown/PNG reports."""
+    from rich.progress import Progress
+
+    from .body.model import load_body_model
+    from .eval.report import write_reports
+    from .eval.runner import evaluate_split, evaluate_tracks_file, evaluate_with_tracker
+
+    body = load_body_model(_smpl_model(smpl_dir) if dataset == "3dpw" and smpl_dir else None)
+    if tracks is not None:
+        if gt is None:
+            raise typer.BadParameter("--tracks needs --gt sequence.pkl", param_hint="--gt")
+        rows = evaluate_tracks_file(body, tracks, gt)
+    else:
+        if root is None:
+            raise typer.BadParameter("--root is required (or --tracks with --gt)", param_hint="--root")
+        if boxes not in ("gt", "detector"):
+            raise typer.BadParameter("expected gt or detector", param_hint="--boxes")
+        variants = _eval_variants(image_model, variant, weights_dir_)
+        with Progress(console=err) as bar:
+            task = bar.add_task("evaluating", total=None)
+            step = lambda m: bar.update(task, description=m, advance=1)  # noqa: E731
+            if boxes == "detector":
+                out.mkdir(parents=True, exist_ok=True)
+                rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
+            else:
+                _ensure_observations(root, split, boxes)
+                rows = evaluate_split(root, split, body, variants, "detector", progress=step)
+    if not rows:
+        raise GloProError("nothing was evaluated (no person with enough frames)")
+    summary = write_reports(rows, out)
+    err.print(summary.to_string(float_format=lambda v: f"{v:.2f}"), highlight=False)
+    typer.echo(json.dumps({"report": str(out), "rows": len(rows)}))
+
+
+def _smpl_model(smpl_dir: Path) -> Path:
+    p = smpl_dir / "SMPL_NEUTRAL.pkl"
+    if not p.is_file():
+        raise GloProError("expected SMPL_NEUTRAL.pkl in --smpl-dir", smpl_dir)
+    return p
+
+
+def _eval_variants(image_model: str, variant: str, wdir: Optional[Path]) -> dict:
+    from .paths import weights_dir
+
+    wdir = wdir or weights_dir()
+    names = ["full", "no-world", "no-cov"] if variant == "all" else [variant]
+    out = {}
+    for v in names:
+        p = wdir / (f"glopro_{image_model}.pt" if v == "full" else f"glopro_{image_model}_{v}.pt")
+        if not p.is_file():
+            raise GloProError(f"no weights for variant {v}", p)
+        out[v] = p
+    if variant == "all":
+        out["box-baseline"] = None
+    return out
+
+
+def _ensure_observations(root: Path, split: str, boxes: str) -> None:
+    """Build the detector observations (GT-associated) the evaluation reads, where missing."""
+    from rich.progress import Progress
+
+    from .io.threedpw import read_3dpw
+    from .train.data import sequence_files
+    from .train.observations import build_observations, cache_path
+
+    todo = [f for f in sequence_files(root, split) if not cache_path(root, "detector", read_3dpw(f).name).is_file()]
+    if not todo:
+        return
+    from .detect.blazepose import BlazePose
+
+    det = BlazePose()
+    with Progress(console=err) as bar:
+        task = bar.add_task("detecting", total=len(todo))
+        for f in todo:
+            build_observations(f, "detector", det)
+            bar.advance(task)
+
+
 def main() -> None:
     """Entry point: click handles usage errors (exit 2); GloProError becomes one line + exit 2."""
     try:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -13,36 +12,22 @@ import numpy as np
 
 from ..errors import GloProError
 from .anchors import INPUT_SIZE, decode_detections
+from .detection import Detection
 from .fetch import DETECTOR, FETCH_HINT, LANDMARKS, ensure_models
-from .landmarks import LANDMARK_INPUT, N_BODY, Roi, decode_landmarks
+from .landmarks import ROI_SCALE, Roi, decode_landmarks
 from .nms import iou, weighted_nms
 from .tiles import tile_regions
 
 NMS_IOU = 0.3
 MIN_LANDMARK_SCORE = 0.5  # the landmark model's pose flag: below it the ROI holds no person
+# fraction of landmarks with a confident heatmap: ≥ 0.33 on every person seen (upper bodies
+# included), ≤ 0.03 on the cats, rockets and cups the detector and the pose flag accept
+MIN_SUPPORT = 0.2
+# a tile only vouches for people at its scale and inside it: a ROI larger than this share of the
+# tile side (true detections reach 0.66) is a part of someone the coarser levels see whole
+MAX_ROI_PER_TILE = 0.8
 DUPLICATE_IOU = 0.5  # two landmark boxes overlapping this much are one person
 DETECT_EVERY = 10  # with ROI tracking, still look for newcomers every this many frames
-
-
-@dataclass
-class Detection:
-    """One person in one frame, in image pixels (OpenCV convention, pixel centres at integers).
-
-    bbox (4,) x0, y0, x1, y1 (around the 33 landmarks when there are landmarks, else the
-    detector's box); score: detector score in [0, 1] (a tracked person keeps the score of the
-    detection that started its track); keypoints (33, 3) x, y, visibility in [0, 1] in
-    BlazePose order (``landmarks.BLAZEPOSE33``); presence (33,) in [0, 1]; kp_cov (33, 2, 2)
-    pixel² covariance of each keypoint (the "detector density" of the KL loss).
-    landmark_score: the landmark model's pose flag (1.0 where no landmark model ran).
-    """
-
-    bbox: np.ndarray
-    score: float
-    keypoints: np.ndarray
-    presence: np.ndarray
-    kp_cov: np.ndarray
-    landmark_score: float = 1.0
-    alignment: np.ndarray | None = field(default=None, repr=False)  # (2, 2) next ROI's points
 
 
 def _num_threads() -> int:
@@ -163,7 +148,15 @@ class BlazePose:
         """
         image = _as_rgb(image_rgb)
         h, w = image.shape[:2]
-        parts = [self._detect_region(image, r) for r in tile_regions(w, h, self.tiles)]
+        parts = []
+        for i, (cx, cy, side) in enumerate(tile_regions(w, h, self.tiles)):
+            b, k, s = self._detect_region(image, (cx, cy, side))
+            if i > 0:  # a tile, not the whole frame
+                roi_size = 2.0 * ROI_SCALE * np.linalg.norm(k[:, 1] - k[:, 0], axis=-1)
+                inside = (np.abs(k[:, 0] - [cx, cy]) <= side / 2).all(-1)
+                ok = inside & (roi_size <= MAX_ROI_PER_TILE * side)
+                b, k, s = b[ok], k[ok], s[ok]
+            parts.append((b, k, s))
         boxes = np.concatenate([p[0] for p in parts])
         kps = np.concatenate([p[1] for p in parts])
         scores = np.concatenate([p[2] for p in parts])
@@ -193,11 +186,11 @@ class BlazePose:
             if not (np.isfinite(roi.size) and roi.size > 4):
                 continue
             r = self.landmarks(image, roi)
-            if r.score < MIN_LANDMARK_SCORE or not np.isfinite(r.keypoints).all() or not np.isfinite(r.kp_cov).all():
+            if r.score < MIN_LANDMARK_SCORE or r.support < MIN_SUPPORT or not np.isfinite(r.keypoints).all() or not np.isfinite(r.kp_cov).all():
                 continue
             xy = r.keypoints[:, :2]
             bbox = np.concatenate([xy.min(0), xy.max(0)])
-            found.append(Detection(bbox, score, r.keypoints, r.presence, r.kp_cov, r.score, r.alignment))
+            found.append(Detection(bbox, score, r.keypoints, r.presence, r.kp_cov, landmark_score=r.score, alignment=r.alignment))
         # tracked and fresh ROIs on one person give overlapping landmark boxes: keep the surer one
         found.sort(key=lambda d: -d.landmark_score * d.score)
         kept: list[Detection] = []

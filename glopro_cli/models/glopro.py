@@ -102,3 +102,28 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
     except Exception as e:
         raise GloProError(f"not a loadable GloPro checkpoint ({type(e).__name__}: {e})", path) from None
     return model, json.loads(blob.get("extra", "{}"))
+
+
+@torch.inference_mode()
+def causal_filter(model: GloPro, obs: list[ImageInput | None], T_WC: torch.Tensor) -> tuple[BodyGaussian, torch.Tensor]:
+    """Run GloPro causally over one person's frames with known association: ``obs[k]`` its
+    observation at frame k (batch 1) or None, T_WC (N,4,4). Frames before the first observation
+    have no estimate. Returns the posteriors (N rows; NaN before the first observation) and
+    which frames were observed (N,)."""
+    M = model.cfg.motion.history
+    hist: list[BodyGaussian] = []
+    Ts: list[torch.Tensor] = []
+    out: list[BodyGaussian | None] = []
+    for k, o in enumerate(obs):
+        if not hist and o is None:
+            out.append(None)
+            continue
+        T_k = T_WC[k : k + 1].float()
+        post, _, _ = model.step(o, hist, torch.stack(Ts, 1) if hist else None, T_k)
+        hist = (hist + [post])[-M:]
+        Ts = (Ts + [T_k])[-M:]
+        out.append(post)
+    template = next(g for g in out if g is not None)
+    nan = template.map(lambda a: torch.full_like(a, float("nan")))
+    rows = BodyGaussian.cat([g if g is not None else nan for g in out])
+    return rows, torch.tensor([o is not None for o in obs])

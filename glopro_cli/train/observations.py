@@ -43,7 +43,10 @@ def gt_keypoint_box(poses2d: np.ndarray, min_conf: float = 0.5) -> tuple[np.ndar
     ok = c > min_conf
     has = ok.sum(1) >= 3
     big = np.where(ok[..., None], xy, np.nan)
-    with np.errstate(all="ignore"):
+    import warnings
+
+    with warnings.catch_warnings():  # frames with no confident keypoint: NaN, then zeroed
+        warnings.simplefilter("ignore", RuntimeWarning)
         lo, hi = np.nanmin(big, 1), np.nanmax(big, 1)
     box = np.concatenate([lo, hi], 1)
     # the keypoints sit inside the body: pad to the silhouette (head top, feet)
