@@ -159,7 +159,7 @@ def train_cmd(
     stage: Optional[str] = typer.Option(None, "--stage", help="image | motion | fusion | end2end (overrides the config)."),
     dataset: str = typer.Option("synth", "--dataset", help="synth | 3dpw (the layout is the same)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
-    prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build the observation cache: detector | gt."),
+    prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build the observation cache: landmarks | detector | gt."),
     set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 (repeatable)."),
 ):
     """Train GloPro's models stage by stage (checkpoints, CSV log, resume with --set resume=true)."""
@@ -183,15 +183,18 @@ def train_cmd(
 def _prepare_observations(cfg, source: str) -> None:
     from rich.progress import Progress
 
+    from .io.threedpw import read_3dpw
     from .train.data import sequence_files
-    from .train.observations import build_observations
+    from .train.observations import build_observations, cache_path
 
     detector = None
-    if source == "detector":
+    if source in ("detector", "landmarks"):
         from .detect.blazepose import BlazePose
 
         detector = BlazePose()
     files = sequence_files(cfg.data_root, cfg.train_split) + sequence_files(cfg.data_root, cfg.val_split)
+    # sequences whose cache exists are skipped (delete the cache to rebuild it)
+    files = [f for f in files if not cache_path(cfg.data_root, source, read_3dpw(f).name).is_file()]
     with Progress(console=err) as bar:
         task = bar.add_task(f"observations ({source})", total=len(files))
         for f in files:
@@ -387,7 +390,7 @@ def eval_cmd(
     dataset: str = typer.Option("synth", "--dataset", help="3dpw | synth (one loader for both)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (3DPW layout)."),
     split: str = typer.Option("test", "--split", help="Split under sequenceFiles/."),
-    boxes: str = typer.Option("gt", "--boxes", help="gt: detections associated to the GT people; detector: the full tracker."),
+    boxes: str = typer.Option("gt", "--boxes", help="gt: each GT person localised from poses2d, landmarks measured by BlazePose; detector: the full tracker."),
     image_model: str = typer.Option("lift", "--image-model", help="lift | hmr."),
     variant: str = typer.Option("all", "--variant", help="full | no-world | no-cov | all (with the box baseline)."),
     weights_dir_: Optional[Path] = typer.Option(None, "--weights-dir", help="Folder with glopro_<model>[_<variant>].pt."),
@@ -421,8 +424,8 @@ def eval_cmd(
                 out.mkdir(parents=True, exist_ok=True)
                 rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
             else:
-                _ensure_observations(root, split, boxes)
-                rows = evaluate_split(root, split, body, variants, "detector", progress=step)
+                _ensure_observations(root, split)
+                rows = evaluate_split(root, split, body, variants, "landmarks", progress=step)
     if not rows:
         raise GloProError("nothing was evaluated (no person with enough frames)")
     summary = write_reports(rows, out)
@@ -453,15 +456,16 @@ def _eval_variants(image_model: str, variant: str, wdir: Optional[Path]) -> dict
     return out
 
 
-def _ensure_observations(root: Path, split: str, boxes: str) -> None:
-    """Build the detector observations (GT-associated) the evaluation reads, where missing."""
+def _ensure_observations(root: Path, split: str) -> None:
+    """Build the observations the GT-box evaluation reads (the landmark model on a ROI around
+    each GT person), where missing."""
     from rich.progress import Progress
 
     from .io.threedpw import read_3dpw
     from .train.data import sequence_files
     from .train.observations import build_observations, cache_path
 
-    todo = [f for f in sequence_files(root, split) if not cache_path(root, "detector", read_3dpw(f).name).is_file()]
+    todo = [f for f in sequence_files(root, split) if not cache_path(root, "landmarks", read_3dpw(f).name).is_file()]
     if not todo:
         return
     from .detect.blazepose import BlazePose
@@ -470,8 +474,27 @@ def _ensure_observations(root: Path, split: str, boxes: str) -> None:
     with Progress(console=err) as bar:
         task = bar.add_task("detecting", total=len(todo))
         for f in todo:
-            build_observations(f, "detector", det)
+            build_observations(f, "landmarks", det)
             bar.advance(task)
+
+
+@app.command("bench")
+def bench_cmd(
+    weights: Optional[Path] = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_lift.pt)."),
+    video: Optional[Path] = typer.Option(None, "--video", help="Video with traj.txt and intrinsics.json beside it (default: the demo)."),
+    samples: int = typer.Option(4096, "--samples", help="Samples of the sampling baseline."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
+):
+    """Per-stage speed and memory, the sampling baseline, and scaling with people and frames."""
+    from .eval.bench import run_bench
+    from .tracking.run import default_weights
+
+    res = run_bench(weights or default_weights("lift"), video, samples=samples, log=lambda m: err.print(m))
+    if as_json:
+        typer.echo(json.dumps(res))
+    else:
+        for k, v in res.items():
+            typer.echo(f"{k:48s} {v:.3f}" if isinstance(v, float) else f"{k:48s} {v}")
 
 
 def main() -> None:

@@ -62,6 +62,10 @@ class BlazePoseSource:
         self._last = frame_index
         return self.detector(image_rgb)
 
+    def reset(self) -> None:
+        """Forget the tracked ROIs (the next frame runs the full detector)."""
+        self.detector.reset()
+
 
 class DetectionsJsonSource:
     """Detections replayed from a detections JSON; frames the file lacks have none."""

@@ -40,16 +40,12 @@ class PersonPrediction:
 
 def predict_person(model: GloPro, track: PersonTrack, obs: TrackObservations) -> PersonPrediction:
     inputs = []
-    K = track.K.float()
     for k in range(track.n_frames):
         if not obs.found[k]:
             inputs.append(None)
             continue
-        kp = torch.as_tensor(obs.kp[k : k + 1], dtype=torch.float32)
-        cov = torch.as_tensor(obs.kp_cov[k : k + 1], dtype=torch.float32) + 1e-3 * torch.eye(2)
-        conf = torch.as_tensor(obs.conf[k : k + 1], dtype=torch.float32)
-        box = torch.as_tensor(obs.bbox[k : k + 1], dtype=torch.float32)
-        inputs.append(lift_input(kp, cov, conf, box, K))
+        sl = slice(k, k + 1)
+        inputs.append(lift_input(obs.kp[sl], obs.kp_cov[sl] + 1e-3 * np.eye(2), obs.conf[sl], obs.bbox[sl], track.intrinsics))
     t0 = time.perf_counter()
     g, observed = causal_filter(model, inputs, track.T_WC)
     dt = (time.perf_counter() - t0) / max(track.n_frames, 1)
@@ -142,7 +138,7 @@ def evaluate_split(
     split: str,
     body: BodyModel,
     variants: dict[str, Path | None],
-    observations: str = "detector",
+    observations: str = "landmarks",
     progress: Callable[[str], None] | None = None,
 ) -> list[dict]:
     """One row per sequence × person × variant (``None`` weights = the box baseline)."""

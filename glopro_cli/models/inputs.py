@@ -1,68 +1,45 @@
-"""From a detection in the real image to the image models' input in the person's virtual camera
-V (DESIGN §2, "Crop to a virtual camera"): V looks at the box centre (R_VC) and its field of view
-is the box enlarged by ``CROP_MARGIN``, so every person appears at one standard scale."""
+"""From detections in the real image to the image models' input in each person's virtual camera
+V. The geometry (R_VC, the per-person focal, keypoints and covariances through the pixel map,
+lens distortion) is ``detect.crops``'s; this module only normalises it: crop pixels divided by
+the crop size are the landmark rays divided by V's field of view s = size / focal_V."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
-from ..geometry.virtual_camera import virtual_camera_rotation
+from ..detect.crops import CROP_SIZE, CropGeometry, crop_geometry
+from ..geometry.camera import Intrinsics
 from .image import ImageInput
 
-CROP_MARGIN = 1.2
 
-
-def angular_size(bbox: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """The field of view s (B,) in radians (small-angle) of boxes (B,4) x0,y0,x1,y1 enlarged by
-    CROP_MARGIN, K (B,3,3)."""
-    wh = (bbox[:, 2:] - bbox[:, :2]).clamp_min(1.0)
-    f = (K[:, 0, 0] * K[:, 1, 1]).sqrt()
-    return CROP_MARGIN * wh.max(-1).values / f
-
-
-def keypoints_to_virtual(
-    uv: torch.Tensor, cov: torch.Tensor, K: torch.Tensor, R_VC: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Pixels (B,N,2) and covariances (B,N,2,2) -> rays (x/z, y/z) in V and their covariances
-    (through the Jacobian of the pixel -> virtual-ray map at each point)."""
-    B, N, _ = uv.shape
-    A = R_VC @ torch.linalg.inv(K)  # p_V = A [u, v, 1]
-    uh = torch.cat([uv, torch.ones(B, N, 1, dtype=uv.dtype, device=uv.device)], -1)
-    p = uh @ A.transpose(1, 2)  # (B,N,3)
-    x, y, z = p.unbind(-1)
-    h = torch.stack([x / z, y / z], -1)
-    iz = 1 / z
-    dh_dp = torch.stack(
-        [torch.stack([iz, torch.zeros_like(iz), -x * iz * iz], -1),
-         torch.stack([torch.zeros_like(iz), iz, -y * iz * iz], -1)], -2
-    )  # (B,N,2,3)  # fmt: skip
-    J = dh_dp @ A[:, None, :, :2]  # (B,N,2,2)
-    return h, J @ cov @ J.transpose(-1, -2)
-
-
-def lift_input(
-    kp: torch.Tensor,
-    kp_cov: torch.Tensor,
-    confidence: torch.Tensor,
-    bbox: torch.Tensor,
-    K: torch.Tensor,
-    image: torch.Tensor | None = None,
-) -> ImageInput:
-    """ImageInput for B detections: kp (B,33,2) px, kp_cov (B,33,2,2) px², confidence (B,33),
-    bbox (B,4) px, K (B,3,3) or (3,3); image optional (B,3,H,W) virtual-camera crops."""
-    B = kp.shape[0]
-    if K.dim() == 2:
-        K = K.expand(B, 3, 3)
-    centre = 0.5 * (bbox[:, :2] + bbox[:, 2:])
-    R_VC = virtual_camera_rotation(centre, K)
-    s = angular_size(bbox, K)
-    h, cov = keypoints_to_virtual(kp, kp_cov, K, R_VC)
-    s2 = s[:, None, None]
+def image_input_from_geometry(geom: CropGeometry, confidence: np.ndarray, image: torch.Tensor | None = None) -> ImageInput:
+    """ImageInput (B) from crop geometry (B boxes) and landmark confidences (B,33)."""
+    size = float(geom.size)
+    c = size / 2.0
+    f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     return ImageInput(
-        keypoints=h / s2,
-        kp_cov=cov / (s2[..., None] ** 2),
-        confidence=confidence,
-        log_scale=torch.log(s),
-        R_VC=R_VC,
+        keypoints=f32((geom.keypoints[..., :2] - c) / size),
+        kp_cov=f32(geom.kp_cov / size**2),
+        confidence=f32(confidence),
+        log_scale=f32(np.log(size / geom.focal)),
+        R_VC=f32(geom.R_VC),
         image=image,
     )
+
+
+def lift_input(kp: np.ndarray, kp_cov: np.ndarray, confidence: np.ndarray, bbox: np.ndarray, K: Intrinsics) -> ImageInput:
+    """ImageInput for B detections: kp (B,33,2) px, kp_cov (B,33,2,2) px², confidence (B,33),
+    bbox (B,4) px, in the image of K."""
+    kp = np.asarray(kp, np.float64)
+    kp3 = np.concatenate([kp, np.ones((*kp.shape[:2], 1))], -1)
+    geom = crop_geometry(K, np.asarray(bbox, np.float64), kp3, np.asarray(kp_cov, np.float64), CROP_SIZE)
+    return image_input_from_geometry(geom, confidence)
+
+
+def intrinsics_from_matrix(K: np.ndarray, width: int | None = None, height: int | None = None) -> Intrinsics:
+    """Intrinsics from a 3×3 matrix; without an image size, one that centres the principal point."""
+    K = np.asarray(K, np.float64)
+    w = width or int(np.ceil(2 * K[0, 2]))
+    h = height or int(np.ceil(2 * K[1, 2]))
+    return Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), w, h)

@@ -126,11 +126,11 @@ class Tracker:
     def _image_priors(self, dets) -> tuple[BodyGaussian | None, np.ndarray]:
         if not dets:
             return None, np.zeros(0, bool)
-        kp = torch.as_tensor(np.stack([d.keypoints[:, :2] for d in dets]), dtype=torch.float32)
-        cov = torch.as_tensor(np.stack([d.kp_cov for d in dets]), dtype=torch.float32) + 1e-3 * torch.eye(2)
-        conf = torch.as_tensor(np.stack([d.keypoints[:, 2] * d.presence for d in dets]), dtype=torch.float32)
-        box = torch.as_tensor(np.stack([d.bbox for d in dets]), dtype=torch.float32)
-        xi_I = self.model.image_model(lift_input(kp, cov, conf, box, self.K_t))
+        kp = np.stack([d.keypoints[:, :2] for d in dets])
+        cov = np.stack([d.kp_cov for d in dets]) + 1e-3 * np.eye(2)
+        conf = np.stack([d.keypoints[:, 2] * d.presence for d in dets])
+        box = np.stack([d.bbox for d in dets])
+        xi_I = self.model.image_model(lift_input(kp, cov, conf, box, self.K))
         ok = torch.isfinite(xi_I.logvar).all(-1) & torch.isfinite(xi_I.mean.pack()).all(-1)
         return xi_I, ok.numpy()
 

@@ -11,6 +11,7 @@ import torch
 
 from ..body.model import BodyModel
 from ..body.state import BodyState
+from ..geometry.camera import Intrinsics
 from ..geometry.rotations import quat_product, rotmat_to_quat, rotvec_to_quat
 from ..io.threedpw import Sequence3DPW, read_3dpw
 
@@ -30,6 +31,8 @@ class PersonTrack:
     K: torch.Tensor
     valid: torch.Tensor
     poses2d: np.ndarray
+    intrinsics: Intrinsics
+
 
     @property
     def n_frames(self) -> int:
@@ -66,15 +69,33 @@ def load_tracks(seq_path: str | Path, body: BodyModel) -> list[PersonTrack]:
     T_CW = torch.as_tensor(seq.cam_poses, dtype=torch.float64)
     T_WC = torch.linalg.inv(T_CW)
     K = torch.as_tensor(seq.K, dtype=torch.float64)
+    intr = sequence_intrinsics(seq)
     out = []
     for i in range(seq.n_persons):
         out.append(
             PersonTrack(
                 name=seq.name, person=i, gt_C=to_camera(world_states(seq, body, i), T_CW), T_WC=T_WC, K=K,
-                valid=torch.as_tensor(seq.campose_valid[i]), poses2d=seq.poses2d[i],
+                valid=torch.as_tensor(seq.campose_valid[i]), poses2d=seq.poses2d[i], intrinsics=intr,
             )  # fmt: skip
         )
     return out
+
+
+def sequence_intrinsics(seq: Sequence3DPW) -> Intrinsics:
+    """The sequence's intrinsics with its image size (from intrinsics.json beside a synthetic
+    sequence; real 3DPW: 1080x1920 portrait, else a size that centres the principal point)."""
+    from ..models.inputs import intrinsics_from_matrix
+
+    video = seq.video_path() if seq.path is not None else None
+    side = video.parent / "intrinsics.json" if video is not None else None
+    if side is not None and side.is_file():
+        from ..io.intrinsics import read_intrinsics
+
+        return read_intrinsics(side)
+    K = seq.K
+    if abs(K[0, 2] - 540) < 60 and abs(K[1, 2] - 960) < 100:
+        return intrinsics_from_matrix(K, 1080, 1920)
+    return intrinsics_from_matrix(K)
 
 
 def sequence_files(root: str | Path, split: str) -> list[Path]:

@@ -1,9 +1,16 @@
 """Per-person 2D observations of training sequences, cached beside the data:
 ``<root>/observations/<source>/<sequence>.npz`` with arrays over (persons P, frames N):
 ``kp (P,N,33,2)`` px, ``kp_cov (P,N,33,2,2)`` px², ``conf (P,N,33)``, ``bbox (P,N,4)``,
-``found (P,N)``. Source ``detector``: the real BlazePose detector on the rendered frames,
-associated to the GT persons (so the detector's own errors are in the training data);
-source ``gt``: the sequence's ``poses2d`` with a nominal covariance (a quick fallback)."""
+``found (P,N)``. Sources:
+
+- ``landmarks`` (the default): each GT person is localised from its ``poses2d`` (the 3DPW "GT
+  boxes" protocol), and the real BlazePose landmark model measures the 33 landmarks and their
+  heatmap Gaussians on the rendered frame — the detector's own errors are in the data;
+- ``detector``: the full BlazePose pipeline (detector + landmarks + ROI tracking) with its
+  detections associated to the GT persons by box overlap — what `glopro track` sees, but about
+  ten times slower to build on large frames;
+- ``gt``: the ``poses2d`` themselves with a nominal covariance (a quick fallback).
+"""
 
 from __future__ import annotations
 
@@ -19,6 +26,7 @@ from ..errors import GloProError
 from ..io.atomic import atomic_path
 from ..io.threedpw import OPENPOSE18_TO_BLAZEPOSE33, Sequence3DPW, read_3dpw
 from ..models.image import ImageInput
+from ..geometry.camera import Intrinsics
 from ..models.inputs import lift_input
 
 GT_KP_SIGMA = 0.012  # nominal σ of a GT keypoint, as a fraction of the box height
@@ -26,11 +34,22 @@ GT_KP_SIGMA = 0.012  # nominal σ of a GT keypoint, as a fraction of the box hei
 
 @dataclass
 class TrackObservations:
+    """One person's observations over N frames (see the module docstring) and, once
+    :meth:`inputs` has run, the image-model inputs of every observed frame."""
+
     kp: np.ndarray
     kp_cov: np.ndarray
     conf: np.ndarray
     bbox: np.ndarray
     found: np.ndarray
+    _inputs: ImageInput | None = None
+
+    def inputs(self, K: Intrinsics) -> ImageInput:
+        """ImageInput (N) for all frames (rows without a detection hold a placeholder)."""
+        if self._inputs is None:
+            box = np.where(self.found[:, None], self.bbox, [K.cx - 50, K.cy - 50, K.cx + 50, K.cy + 50])
+            self._inputs = lift_input(self.kp, self.kp_cov + 1e-3 * np.eye(2), self.conf, box, K)
+        return self._inputs
 
 
 def cache_path(root: str | Path, source: str, name: str) -> Path:
@@ -77,9 +96,16 @@ def gt_observations(seq: Sequence3DPW, rng: np.random.Generator) -> dict:
     return out
 
 
+CACHE_MIN_TILE_FRACTION = 5  # smallest detector tile for caches: the frame's long side / 5
+
+
 def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
     """Run ``detector`` (a BlazePose-like callable image -> detections) on every frame and
-    associate its detections to the GT persons by box overlap (greedy on IoU ≥ 0.3)."""
+    associate its detections to the GT persons by box overlap (greedy on IoU ≥ 0.3).
+
+    For these caches the smallest detector tile grows with the frame (long side / 5, at least
+    the default 256 px): the synthetic people are ≥ ~120 px tall at every resolution, and on a
+    1920×1080 frame this cuts the tiled pass from over a hundred detector runs to about twenty."""
     P, N = seq.n_persons, seq.n_frames
     out = {
         "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
@@ -87,6 +113,10 @@ def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
     }  # fmt: skip
     gt = [gt_keypoint_box(seq.poses2d[i]) for i in range(P)]
     detector.reset()
+    w = int(round(2 * seq.K[0, 2]))
+    h = int(round(2 * seq.K[1, 2]))
+    if hasattr(detector, "tiles"):
+        detector.tiles = max(256, max(w, h) // CACHE_MIN_TILE_FRACTION)
     for k, image in seq.frames():
         dets = detector(image)
         pairs = []
@@ -120,6 +150,58 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float(inter / union) if union > 0 else 0.0
 
 
+def gt_roi(poses2d_k: np.ndarray, min_conf: float = 0.3):
+    """BlazePose's alignment points (hip centre, a point above it at the body's radius) from one
+    frame's OpenPose-18 keypoints (3,18); None with fewer than 3 confident keypoints."""
+    xy, c = poses2d_k[:2].T, poses2d_k[2]
+    ok = c > min_conf
+    if ok.sum() < 3:
+        return None
+    pts = xy[ok]
+    if ok[8] and ok[11]:
+        centre = 0.5 * (xy[8] + xy[11])
+    else:
+        centre = 0.5 * (pts.min(0) + pts.max(0))
+    if ok[2] and ok[5] and (ok[8] and ok[11]):
+        up = 0.5 * (xy[2] + xy[5]) - centre
+        up = up / max(np.linalg.norm(up), 1e-6)
+    else:
+        up = np.array([0.0, -1.0])
+    radius = 1.15 * np.linalg.norm(pts - centre, axis=1).max()
+    return centre, centre + radius * up
+
+
+def landmark_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
+    """The landmark model on a ROI around each GT person (from ``poses2d``), per frame; a person
+    counts as found where the landmark model accepts it (BlazePose's own score and support
+    thresholds)."""
+    from ..detect.blazepose import MIN_LANDMARK_SCORE, MIN_SUPPORT
+    from ..detect.landmarks import Roi
+
+    P, N = seq.n_persons, seq.n_frames
+    out = {
+        "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)), "bbox": np.zeros((P, N, 4)), "found": np.zeros((P, N), bool),
+    }  # fmt: skip
+    for k, image in seq.frames():
+        for i in range(P):
+            align = gt_roi(seq.poses2d[i, k])
+            if align is None:
+                continue
+            r = detector.landmarks(image, Roi.from_alignment(*align))
+            if r.score < MIN_LANDMARK_SCORE or r.support < MIN_SUPPORT or not np.isfinite(r.keypoints).all():
+                continue
+            xy = r.keypoints[:, :2]
+            out["kp"][i, k] = xy
+            out["kp_cov"][i, k] = r.kp_cov
+            out["conf"][i, k] = r.keypoints[:, 2] * r.presence
+            out["bbox"][i, k] = np.concatenate([xy.min(0), xy.max(0)])
+            out["found"][i, k] = True
+        if progress:
+            progress(1)
+    return out
+
+
 def build_observations(seq_path: Path, source: str, detector=None, seed: int = 0, progress=None) -> Path:
     """Compute and cache one sequence's observations; returns the cache file."""
     seq = read_3dpw(seq_path)
@@ -128,8 +210,10 @@ def build_observations(seq_path: Path, source: str, detector=None, seed: int = 0
         arrays = gt_observations(seq, np.random.default_rng([seed, len(seq.name)]))
     elif source == "detector":
         arrays = detector_observations(seq, detector, progress)
+    elif source == "landmarks":
+        arrays = landmark_observations(seq, detector, progress)
     else:
-        raise GloProError(f"unknown observation source '{source}' (expected detector or gt)")
+        raise GloProError(f"unknown observation source '{source}' (expected landmarks, detector or gt)")
     path = cache_path(root, source, seq.name)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, suffix=".part.npz") as tmp:
@@ -159,17 +243,17 @@ class Observations:
     """Batching of cached observations into model inputs."""
 
     @staticmethod
-    def batch(obs: list[TrackObservations], frames: list[int], Ks: list[torch.Tensor]) -> ObservationBatch:
-        kp = torch.as_tensor(np.stack([o.kp[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
-        cov = torch.as_tensor(np.stack([o.kp_cov[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
-        conf = torch.as_tensor(np.stack([o.conf[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
-        bbox = torch.as_tensor(np.stack([o.bbox[f] for o, f in zip(obs, frames)]), dtype=torch.float32)
-        found = torch.as_tensor(np.array([bool(o.found[f]) for o, f in zip(obs, frames)]))
-        # rows without a detection get a harmless placeholder box (their output is not used)
-        bbox = torch.where(found[:, None], bbox, torch.tensor([0.0, 0.0, 100.0, 100.0]))
-        K = torch.stack(Ks).float()
-        cov = cov + 1e-3 * torch.eye(2)
-        return ObservationBatch(found, lift_input(kp, cov, conf, bbox, K), kp, cov, conf, bbox)
+    def batch(obs: list[TrackObservations], frames: list[int], Ks: list[Intrinsics]) -> ObservationBatch:
+        """Row i: track observations ``obs[i]`` at frame ``frames[i]`` in the image of ``Ks[i]``."""
+        f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+        rows = [o.inputs(K) for o, K in zip(obs, Ks)]
+        fields = ("keypoints", "kp_cov", "confidence", "log_scale", "R_VC")
+        cat = ImageInput(*(torch.stack([getattr(r, f)[k] for r, k in zip(rows, frames)]) for f in fields))
+        return ObservationBatch(
+            torch.as_tensor(np.array([bool(o.found[k]) for o, k in zip(obs, frames)])), cat,
+            f32([o.kp[k] for o, k in zip(obs, frames)]), f32([o.kp_cov[k] + 1e-3 * np.eye(2) for o, k in zip(obs, frames)]),
+            f32([o.conf[k] for o, k in zip(obs, frames)]), f32([o.bbox[k] for o, k in zip(obs, frames)]),
+        )  # fmt: skip
 
     @staticmethod
     def training_batch(obs_by_track: dict, windows, n: int, body: BodyModel, rng=None):
@@ -181,7 +265,7 @@ class Observations:
                 if o.found[s]:
                     items.append((t, s, o))
         items = items[:n]
-        b = Observations.batch([o for _, _, o in items], [s for _, s, _ in items], [t.K for t, _, _ in items])
+        b = Observations.batch([o for _, _, o in items], [s for _, s, _ in items], [t.intrinsics for t, _, _ in items])
         states = [t.gt_C.map(lambda a, s=s: a[s : s + 1]) for t, s, _ in items]
         gt = BodyState(*(torch.cat([getattr(x, f) for x in states]).float() for f in ("betas", "theta", "r_CH", "q_CH")))
         K = torch.stack([t.K for t, _, _ in items]).float()

@@ -36,9 +36,10 @@ class TrainConfig:
     data_root: str = "data/synth"
     train_split: str = "train"
     val_split: str = "val"
-    observations: str = "detector"  # which observation cache: detector | gt
+    observations: str = "landmarks"  # which observation cache: landmarks | detector | gt
     out: str = "runs/glopro.pt"
     init: str = ""  # checkpoint to start from (earlier stages)
+    init_motion: str = ""  # take the motion model from this checkpoint (fusion after separate stages)
     resume: bool = False
     epochs: int = 10
     steps_per_epoch: int = 200
@@ -183,7 +184,7 @@ def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainC
     for j in range(cfg.window):
         gt, T_k = _stack_states(items, j)
         frames = [s + j for _, s in items]
-        o = Observations.batch([obs_by_track[(t.name, t.person)] for t, _ in items], frames, [t.K for t, _ in items])
+        o = Observations.batch([obs_by_track[(t.name, t.person)] for t, _ in items], frames, [t.intrinsics for t, _ in items])
         seen = o.found & ~((j >= gap_start) & (j < gap_start + gap_len))
         if j == 0:
             seen = torch.ones_like(seen)  # a track starts with a detection
@@ -238,6 +239,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         model.image_model.regressor.cfg = model.cfg.image
     else:
         model = GloPro(cfg.model)
+    if cfg.init_motion and not cfg.resume:
+        model.motion_model.load_state_dict(load_checkpoint(cfg.init_motion)[0].motion_model.state_dict())
     model.to(cfg.device)
 
     files = sequence_files(cfg.data_root, cfg.train_split)

@@ -141,24 +141,27 @@ def test_no_cov_variant_is_deterministic():
     assert m.motion_model.cfg.deterministic and m.cfg.motion.use_world
 
 
-def test_a_tiny_batch_can_be_overfit():
-    """The image model fits 8 samples: the NLL falls by at least 90 % (of its range)."""
+def _overfit(variant_deterministic: bool, steps: int = 400):
     torch.manual_seed(0)
-    model = LiftImageModel(ImageModelConfig(hidden=128, blocks=1))
+    model = LiftImageModel(ImageModelConfig(hidden=128, blocks=1, deterministic=variant_deterministic))
     obs = _obs(8, seed=1)
     gt = random_state(8, seed=7, dtype=torch.float32)
     gt.r_CH = gt.r_CH + torch.tensor([0.0, 0.0, 2.0])
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     losses = []
-    for _ in range(300):
-        loss = nll(model(obs), gt).mean()
+    for _ in range(steps):
+        loss = nll(model(obs), gt, deterministic=variant_deterministic).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
         losses.append(loss.item())
-    # the NLL is unbounded below; measure the fall of the mean squared error instead
-    with torch.no_grad():
-        e0 = gt.boxminus(LiftImageModel(ImageModelConfig(hidden=128, blocks=1))(obs).mean).pow(2).sum(-1).mean()
-        e1 = gt.boxminus(model(obs).mean).pow(2).sum(-1).mean()
-    assert e1 < 0.1 * e0, (e0, e1)
-    assert losses[-1] < losses[0]
+    return losses
+
+
+def test_a_tiny_batch_can_be_overfit():
+    """8 samples: the (non-negative) L2 loss of the deterministic variant falls by ≥ 90 %, and
+    the NLL of the full model falls too (it is unbounded below, so no percentage applies)."""
+    l2 = _overfit(True)
+    assert l2[-1] < 0.1 * l2[0], (l2[0], l2[-1])
+    full = _overfit(False, steps=150)
+    assert full[-1] < full[0] - 100

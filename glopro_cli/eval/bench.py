@@ -1,0 +1,175 @@
+"""`glopro bench`: per-stage latency and memory of the pipeline, the sampling alternative for
+uncertainty, and how cost grows with people and frames — all measured in one run, so compare
+the ratios (these machines are noisy)."""
+
+from __future__ import annotations
+
+import resource
+import statistics
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..body.model import load_body_model
+from ..body.propagation import monte_carlo, propagate_joints, propagate_vertices
+from ..body.state import BodyState
+from ..errors import GloProError
+from ..models.gaussian import BodyGaussian
+from ..models.glopro import load_checkpoint
+from ..models.inputs import lift_input
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return 1000 * statistics.median(ts)
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _gt_clip(body, frames: int, persons: int, seed: int = 0):
+    """A synthetic scene's ground truth (no rendering): intrinsics, T_WC and per-frame
+    detections made from the GT 2D keypoints."""
+    from ..detect.sources import ThreeDPWSource
+    from ..synth.scene import SynthConfig, plan_sequence
+
+    cfg = SynthConfig(frames=frames, persons=persons, camera="handheld", resolution=(1280, 720), seed=seed, occluders=0)
+    plan = plan_sequence(body, cfg, 0)
+    src = ThreeDPWSource(plan.seq)
+    return plan.K, plan.T_WC, [src(k) for k in range(frames)]
+
+
+def _tracker_seconds(model, body, K, T_WC, dets) -> float:
+    from ..tracking.tracker import Tracker
+
+    tr = Tracker(model, body, K)
+    t0 = time.perf_counter()
+    for k, d in enumerate(dets):
+        tr.step(k, d, T_WC[k])
+    return time.perf_counter() - t0
+
+
+def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, samples: int = 4096, log=lambda m: None) -> dict:
+    torch.set_flush_denormal(True)
+    torch.set_num_threads(1)  # as `glopro track` runs
+    body = load_body_model()
+    model, _ = load_checkpoint(weights)
+    model.eval()
+    out: dict = {"threads": torch.get_num_threads(), "weights": weights.name}
+
+    # -- decode and detection on a real video ------------------------------------------------------
+    from ..io import video as video_io
+
+    video = video or Path(__file__).resolve().parents[2] / "examples" / "demo" / "video.mp4"
+    if not video.is_file():
+        raise GloProError("benchmark video not found", video)
+    log("decode + detection")
+    t0 = time.perf_counter()
+    images = [img for k, _, img in video_io.frames(video) if k < 60]
+    out["decode_ms_per_frame"] = 1000 * (time.perf_counter() - t0) / len(images)
+    from ..detect.blazepose import BlazePose
+
+    det = BlazePose(track_rois=False)
+    det_times, lm_times, people = [], [], []
+    for img in images[::6]:
+        t0 = time.perf_counter()
+        cands = det.detect(img)
+        det_times.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        found = det(img)
+        people.append(len(found))
+        lm_times.append((time.perf_counter() - t0 - det_times[-1]) / max(len(found), 1))
+    out["detection_ms_per_frame"] = 1000 * statistics.median(det_times)
+    out["landmarks_ms_per_person"] = 1000 * max(statistics.median(lm_times), 0.0)
+
+    # -- models and propagation, per person ------------------------------------------------------
+    log("models and propagation")
+    K, T_WC, dets = _gt_clip(body, 12, 1)
+    d = next(x for x in dets if x)[0]
+    kp, cov, conf, box = d.keypoints[None, :, :2], d.kp_cov[None] + 1e-3 * np.eye(2), (d.keypoints[:, 2] * d.presence)[None], d.bbox[None]
+    with torch.inference_mode():
+        obs = lift_input(kp, cov, conf, box, K)
+        out["lift_input_ms_per_person"] = _median_ms(lambda: lift_input(kp, cov, conf, box, K), repeats)
+        out["image_model_ms_per_person"] = _median_ms(lambda: model.image_model(obs), repeats)
+        g = model.image_model(obs)
+        T = torch.as_tensor(T_WC[:5], dtype=torch.float32)
+        hist = [g] * 4
+        out["motion_model_ms_per_person"] = _median_ms(lambda: model.motion_model(hist, T[None, :4], T[4:5]), repeats)
+        gm = model.motion_model(hist, T[None, :4], T[4:5])
+        out["fusion_ms_per_person"] = _median_ms(lambda: model.fusion(g, gm), repeats)
+        out["propagate_joints45_ms_per_person"] = _median_ms(lambda: propagate_joints(body, g.mean, g.var), repeats)
+        out["propagate_mesh_ms_per_person"] = _median_ms(lambda: propagate_vertices(body, g.mean, g.var), repeats)
+        from ..body.lbs import skin
+
+        out["body_forward_mesh_ms"] = _median_ms(lambda: skin(body, g.mean), repeats)
+
+        # -- the ProHMR-style alternative: 4096 samples of the same Gaussian, each skinned ---------
+        log(f"sampling baseline ({samples} samples)")
+        tracemalloc.start()
+        t0 = time.perf_counter()
+        mc_mean, mc_cov = monte_carlo(body, g.mean, g.var, samples, what="mesh", chunk=256)
+        out["sampling_mesh_ms"] = 1000 * (time.perf_counter() - t0)
+        out["sampling_peak_MB"] = tracemalloc.get_traced_memory()[1] / 1e6
+        tracemalloc.stop()
+        tracemalloc.start()
+        _, lin_cov = propagate_vertices(body, g.mean, g.var)
+        out["linear_peak_MB"] = tracemalloc.get_traced_memory()[1] / 1e6
+        tracemalloc.stop()
+        tr_lin = torch.diagonal(lin_cov[0], dim1=-2, dim2=-1).sum(-1)
+        tr_mc = torch.diagonal(mc_cov, dim1=-2, dim2=-1).sum(-1)
+        rel = ((tr_mc - tr_lin).abs() / tr_lin).numpy()
+        out["sampling_vs_linear_variance_rel_diff_median"] = float(np.median(rel))
+        out["sampling_vs_linear_variance_rel_diff_p95"] = float(np.percentile(rel, 95))
+        out["ratio_sampling_to_linear_mesh"] = out["sampling_mesh_ms"] / out["propagate_mesh_ms_per_person"]
+
+    # -- HDF5 write ----------------------------------------------------------------------------------
+    from ..io.hdf5_tracks import TracksWriter
+    from ..tracking.run import rows_to_fields
+    from ..tracking.tracker import FrameResult
+
+    row = FrameResult(0, True, d.bbox, d.keypoints, g, T_WC[0])
+    ts = np.arange(200) / 30.0
+    with tempfile.TemporaryDirectory() as tmp:
+        w = TracksWriter(Path(tmp) / "b.h5", {"bench": True})
+        t0 = time.perf_counter()
+        for k in range(100):
+            row.frame = k
+            w.add_rows(0, rows_to_fields(body, [row], ts))
+        out["hdf5_write_ms_per_row"] = 1000 * (time.perf_counter() - t0) / 100
+        w.finish(100)
+
+    # -- scaling: people and frames (tracker on GT detections, no decode/detection) --------------------
+    log("scaling")
+    for P in (1, 2, 4):
+        K, T_WC, dets = _gt_clip(body, 100, P, seed=P)
+        s = _tracker_seconds(model, body, K, T_WC, dets)
+        out[f"tracker_ms_per_frame_{P}p"] = 1000 * s / 100
+    K, T_WC, dets = _gt_clip(body, 1000, 2, seed=7)
+    s100 = _tracker_seconds(model, body, K, T_WC[:100], dets[:100])
+    s1000 = _tracker_seconds(model, body, K, T_WC, dets)
+    out["tracker_seconds_100_frames"] = s100
+    out["tracker_seconds_1000_frames"] = s1000
+    out["ratio_1000_to_100_frames"] = s1000 / s100
+
+    # -- end to end on the video ---------------------------------------------------------------------
+    log("end to end")
+    from ..tracking.run import TrackOptions, run_track
+
+    side = video.parent
+    with tempfile.TemporaryDirectory() as tmp:
+        s = run_track(video, Path(tmp) / "t.h5", side / "intrinsics.json", side / "traj.txt", TrackOptions(weights=str(weights)))
+    out["end_to_end_fps"] = s["fps"]
+    out["end_to_end_frames"] = s["frames"]
+    out["end_to_end_person_frames_per_s"] = s["fps"] * (s["observed"] + s["predicted"]) / max(s["frames"], 1)
+    out["peak_rss_MB"] = _peak_rss_mb()
+    return out
