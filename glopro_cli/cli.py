@@ -159,7 +159,7 @@ def train_cmd(
     stage: Optional[str] = typer.Option(None, "--stage", help="image | motion | fusion | end2end (overrides the config)."),
     dataset: str = typer.Option("synth", "--dataset", help="synth | 3dpw (the layout is the same)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
-    prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build the observation cache: landmarks | detector | gt."),
+    prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build a cache: landmarks | detector | gt observations, or crops (hmr)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 (repeatable)."),
 ):
     """Train GloPro's models stage by stage (checkpoints, CSV log, resume with --set resume=true)."""
@@ -173,11 +173,31 @@ def train_cmd(
     if dataset == "3dpw" and root is None:
         raise typer.BadParameter("--dataset 3dpw needs --root /path/to/3DPW", param_hint="--root")
     cfg = TrainConfig.from_toml(config, overrides)
+    if prepare == "crops":
+        _prepare_crops(cfg)
+        return
     if prepare:
         _prepare_observations(cfg, prepare)
         return
     path = train(cfg, log=lambda m: err.print(m, highlight=False))
     typer.echo(json.dumps({"checkpoint": str(path), "stage": cfg.stage}))
+
+
+def _prepare_crops(cfg) -> None:
+    from rich.progress import Progress
+
+    from .io.threedpw import read_3dpw
+    from .train.data import sequence_files
+    from .train.observations import build_crops, crops_path
+
+    size = cfg.model.image.crop_size
+    files = sequence_files(cfg.data_root, cfg.train_split) + sequence_files(cfg.data_root, cfg.val_split)
+    files = [f for f in files if not crops_path(cfg.data_root, read_3dpw(f).name, size).is_file()]
+    with Progress(console=err) as bar:
+        task = bar.add_task(f"crops ({size} px)", total=len(files))
+        for f in files:
+            build_crops(f, size, source=cfg.observations)
+            bar.advance(task)
 
 
 def _prepare_observations(cfg, source: str) -> None:

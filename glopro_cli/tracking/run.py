@@ -223,7 +223,7 @@ def run_track(
                 if k % opts.flush_every == 0 and hasattr(source, "reset"):
                     source.reset()  # the same detector state at every flush, so resumed runs match
                 dets = source(k, image)
-                for tid, row in tracker.step(k, dets, T_WC[k] if pose_valid[k] else None):
+                for tid, row in tracker.step(k, dets, T_WC[k] if pose_valid[k] else None, image):
                     pending.setdefault(tid, []).append(row)
                     stats["observed" if row.observed else "predicted"] += 1
                 frames_buf.append(k)

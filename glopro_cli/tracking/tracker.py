@@ -123,21 +123,31 @@ class Tracker:
         feasible = (iou > 0.05) | (oks > 0.2) | (maha < c.gate_chi2)
         return np.where(feasible & (C < c.max_cost), C, INFEASIBLE)
 
-    def _image_priors(self, dets) -> tuple[BodyGaussian | None, np.ndarray]:
+    def _image_priors(self, dets, image: np.ndarray | None) -> tuple[BodyGaussian | None, np.ndarray]:
         if not dets:
             return None, np.zeros(0, bool)
         kp = np.stack([d.keypoints[:, :2] for d in dets])
         cov = np.stack([d.kp_cov for d in dets]) + 1e-3 * np.eye(2)
         conf = np.stack([d.keypoints[:, 2] * d.presence for d in dets])
         box = np.stack([d.bbox for d in dets])
-        xi_I = self.model.image_model(lift_input(kp, cov, conf, box, self.K))
+        obs = lift_input(kp, cov, conf, box, self.K)
+        if self.model.cfg.image.kind == "hmr":  # the RGB crops in each person's virtual camera
+            if image is None:
+                raise ValueError("the hmr image model needs the frame")
+            from ..detect.crops import make_crop
+
+            size = self.model.cfg.image.crop_size
+            crops = [make_crop(image, self.K, d, size).image for d in dets]
+            obs.image = torch.as_tensor(np.stack(crops)).permute(0, 3, 1, 2).float() / 255.0
+        xi_I = self.model.image_model(obs)
         ok = torch.isfinite(xi_I.logvar).all(-1) & torch.isfinite(xi_I.mean.pack()).all(-1)
         return xi_I, ok.numpy()
 
     # -- the step ------------------------------------------------------------------------------
     @torch.inference_mode()
-    def step(self, frame: int, detections: list, T_WC: np.ndarray | None) -> list[tuple[int, FrameResult]]:
-        """Advance to ``frame``; returns the (track id, result) rows that became final."""
+    def step(self, frame: int, detections: list, T_WC: np.ndarray | None, image: np.ndarray | None = None) -> list[tuple[int, FrameResult]]:
+        """Advance to ``frame`` (``image``: the RGB frame, needed by the hmr image model);
+        returns the (track id, result) rows that became final."""
         dets = [d for d in detections if d.score >= self.cfg.min_det_score]
         pose_ok = T_WC is not None and np.isfinite(T_WC).all()
         if pose_ok:
@@ -150,7 +160,7 @@ class Tracker:
             # tracks are stepped one by one (histories differ in length), priors batched after
             priors = [self.model.motion_model(t.history, torch.stack(t.T_hist, 0)[None], T_k[None]) for t in live]
             xi_M = BodyGaussian.cat(priors)
-        xi_I, finite = self._image_priors(dets)
+        xi_I, finite = self._image_priors(dets, image)
         self.dropped_nonfinite += int((~finite).sum())
         usable = [i for i in range(len(dets)) if finite[i]]
         sub_I = xi_I.map(lambda a: a[usable]) if usable else None

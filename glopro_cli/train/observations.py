@@ -256,18 +256,91 @@ class Observations:
         )  # fmt: skip
 
     @staticmethod
-    def training_batch(obs_by_track: dict, windows, n: int, body: BodyModel, rng=None):
-        """(ImageInput, gt BodyState, K, kp, kp_cov, conf, scale) for n frames with a detection."""
-        items = []
-        while len(items) < n:
-            for t, s in windows.sample(n):
-                o = obs_by_track[(t.name, t.person)]
-                if o.found[s]:
-                    items.append((t, s, o))
-        items = items[:n]
+    def training_batch(obs_by_track: dict, windows, n: int, body: BodyModel, crops: "CropSet | None" = None, rng=None):
+        """(ImageInput, gt BodyState, K, kp, kp_cov, conf, scale) for n frames with a detection;
+        with ``crops`` (the hmr stage) the frames are those with a cached crop, which the
+        ImageInput then carries as its image."""
+        image = None
+        if crops is not None:
+            picked = crops.sample(n, rng)
+            items = [(t, k, obs_by_track[(t.name, t.person)]) for t, k, _, _ in picked]
+            image = torch.stack([torch.as_tensor(c[r]).permute(2, 0, 1) for _, _, c, r in picked]).float() / 255.0
+        else:
+            items = []
+            while len(items) < n:
+                for t, s in windows.sample(n):
+                    o = obs_by_track[(t.name, t.person)]
+                    if o.found[s]:
+                        items.append((t, s, o))
+            items = items[:n]
         b = Observations.batch([o for _, _, o in items], [s for _, s, _ in items], [t.intrinsics for t, _, _ in items])
+        if image is not None:
+            b.image_input.image = image
         states = [t.gt_C.map(lambda a, s=s: a[s : s + 1]) for t, s, _ in items]
         gt = BodyState(*(torch.cat([getattr(x, f) for x in states]).float() for f in ("betas", "theta", "r_CH", "q_CH")))
         K = torch.stack([t.K for t, _, _ in items]).float()
         scale = (b.bbox[:, 3] - b.bbox[:, 1]).clamp_min(10.0)
         return b.image_input, gt, K, b.kp, b.kp_cov, b.conf, scale
+
+
+# -- RGB crops for the hmr image model -----------------------------------------------------------
+
+def crops_path(root: str | Path, name: str, size: int) -> Path:
+    return Path(root) / "observations" / f"crops{size}" / f"{name}.npz"
+
+
+def build_crops(seq_path: Path, size: int = 128, every: int = 2, source: str = "landmarks") -> Path:
+    """Virtual-camera RGB crops (size × size) of every ``every``-th observed frame of each person,
+    from the sequence's frames and its cached observations: ``crops (M,size,size,3) uint8``,
+    ``person (M,)``, ``frame (M,)``."""
+    from ..detect.crops import make_crop
+    from ..detect.detection import Detection
+    from .data import sequence_intrinsics
+
+    seq = read_3dpw(seq_path)
+    root = seq.dataset_root()
+    K = sequence_intrinsics(seq)
+    with np.load(cache_path(root, source, seq.name)) as z:
+        obs = {k: z[k] for k in z.files}
+    crops, person, frame = [], [], []
+    for k, image in seq.frames():
+        if k % every:
+            continue
+        for i in range(seq.n_persons):
+            if not obs["found"][i, k]:
+                continue
+            kp = np.concatenate([obs["kp"][i, k], obs["conf"][i, k, :, None]], 1)
+            d = Detection(obs["bbox"][i, k], 1.0, kp, np.ones(33), obs["kp_cov"][i, k])
+            crops.append(make_crop(image, K, d, size).image)
+            person.append(i)
+            frame.append(k)
+    path = crops_path(root, seq.name, size)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path, suffix=".part.npz") as tmp:
+        np.savez(tmp, crops=np.stack(crops) if crops else np.zeros((0, size, size, 3), np.uint8),
+                 person=np.array(person, np.int64), frame=np.array(frame, np.int64))  # fmt: skip
+    return path
+
+
+class CropSet:
+    """All cached crops of a split, for the hmr image stage."""
+
+    def __init__(self, root: str | Path, tracks, size: int):
+        self.items = []  # (track, frame, crop array, row)
+        by_name = {}
+        for t in tracks:
+            by_name.setdefault(t.name, []).append(t)
+        for name, ts in by_name.items():
+            path = crops_path(root, name, size)
+            if not path.is_file():
+                raise GloProError(f"no cached crops; run `glopro train --prepare crops` first", path)
+            z = np.load(path)
+            crops = z["crops"]
+            for row, (p, k) in enumerate(zip(z["person"], z["frame"])):
+                t = next(t for t in ts if t.person == int(p))
+                self.items.append((t, int(k), crops, row))
+        if not self.items:
+            raise GloProError(f"no crops under {root}")
+
+    def sample(self, n: int, rng: np.random.Generator):
+        return [self.items[i] for i in rng.integers(0, len(self.items), n)]

@@ -255,6 +255,11 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     obs = None
     if cfg.stage in ("image", "fusion", "end2end"):
         obs = {(t.name, t.person): load_observations(cfg.data_root, t, cfg.observations) for t in tracks}
+    crops = None
+    if cfg.stage == "image" and cfg.model.image.kind == "hmr":
+        from .observations import CropSet
+
+        crops = CropSet(cfg.data_root, tracks, cfg.model.image.crop_size)
     length = (cfg.model.motion.history + cfg.rollout) if cfg.stage == "motion" else cfg.window
     windows = _Windows(tracks, 1 if cfg.stage == "image" else length, rng)
 
@@ -272,7 +277,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                 if cfg.stage == "motion":
                     loss = motion_loss(model, windows.sample(cfg.batch), cfg, gen)
                 elif cfg.stage == "image":
-                    batch = Observations.training_batch(obs, windows, cfg.batch, body)
+                    batch = Observations.training_batch(obs, windows, cfg.batch, body, crops, rng)
                     loss, _ = image_loss(model, body, batch, cfg)
                 else:
                     loss = fusion_loss(model, body, windows.sample(cfg.batch), obs, cfg, gen)
