@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
-import time
 
 import torch
 
@@ -18,16 +16,7 @@ from glopro_cli.body.lbs import joints45, pose_chain, skin
 from glopro_cli.body.model import load_body_model
 from glopro_cli.body.propagation import monte_carlo, propagate_joints, propagate_vertices
 from glopro_cli.body.state import BodyState
-
-
-def median_ms(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return 1000 * statistics.median(times)
+from glopro_cli.eval.bench import median_ms
 
 
 def main() -> None:

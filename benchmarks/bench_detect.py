@@ -21,19 +21,10 @@ from glopro_cli.detect.blazepose import BlazePose
 from glopro_cli.detect.landmarks import Roi
 from glopro_cli.detect.nms import iou
 from glopro_cli.detect.tiles import tile_regions
+from glopro_cli.eval.bench import median_ms
 from glopro_cli.io.threedpw import read_3dpw
 
 DEMO = Path(__file__).resolve().parent.parent / "examples" / "demo"
-
-
-def median_ms(fn, repeats: int) -> float:
-    fn()  # warm-up
-    t = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        t.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(t))
 
 
 def hit(det_box: np.ndarray, kp: np.ndarray) -> bool:

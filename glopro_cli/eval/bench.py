@@ -23,7 +23,7 @@ from ..models.glopro import load_checkpoint
 from ..models.inputs import lift_input
 
 
-def _median_ms(fn, repeats: int) -> float:
+def median_ms(fn, repeats: int) -> float:
     fn()
     ts = []
     for _ in range(repeats):
@@ -99,19 +99,19 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     kp, cov, conf, box = d.keypoints[None, :, :2], d.kp_cov[None] + 1e-3 * np.eye(2), (d.keypoints[:, 2] * d.presence)[None], d.bbox[None]
     with torch.inference_mode():
         obs = lift_input(kp, cov, conf, box, K)
-        out["lift_input_ms_per_person"] = _median_ms(lambda: lift_input(kp, cov, conf, box, K), repeats)
-        out["image_model_ms_per_person"] = _median_ms(lambda: model.image_model(obs), repeats)
+        out["lift_input_ms_per_person"] = median_ms(lambda: lift_input(kp, cov, conf, box, K), repeats)
+        out["image_model_ms_per_person"] = median_ms(lambda: model.image_model(obs), repeats)
         g = model.image_model(obs)
         T = torch.as_tensor(T_WC[:5], dtype=torch.float32)
         hist = [g] * 4
-        out["motion_model_ms_per_person"] = _median_ms(lambda: model.motion_model(hist, T[None, :4], T[4:5]), repeats)
+        out["motion_model_ms_per_person"] = median_ms(lambda: model.motion_model(hist, T[None, :4], T[4:5]), repeats)
         gm = model.motion_model(hist, T[None, :4], T[4:5])
-        out["fusion_ms_per_person"] = _median_ms(lambda: model.fusion(g, gm), repeats)
-        out["propagate_joints45_ms_per_person"] = _median_ms(lambda: propagate_joints(body, g.mean, g.var), repeats)
-        out["propagate_mesh_ms_per_person"] = _median_ms(lambda: propagate_vertices(body, g.mean, g.var), repeats)
+        out["fusion_ms_per_person"] = median_ms(lambda: model.fusion(g, gm), repeats)
+        out["propagate_joints45_ms_per_person"] = median_ms(lambda: propagate_joints(body, g.mean, g.var), repeats)
+        out["propagate_mesh_ms_per_person"] = median_ms(lambda: propagate_vertices(body, g.mean, g.var), repeats)
         from ..body.lbs import skin
 
-        out["body_forward_mesh_ms"] = _median_ms(lambda: skin(body, g.mean), repeats)
+        out["body_forward_mesh_ms"] = median_ms(lambda: skin(body, g.mean), repeats)
 
         # -- the ProHMR-style alternative: 4096 samples of the same Gaussian, each skinned ---------
         log(f"sampling baseline ({samples} samples)")

@@ -11,7 +11,7 @@ import pandas as pd
 from ..io.atomic import atomic_path
 
 TABLE_COLUMNS = ("G-MPJPE", "PA-MPJPE", "G-PVE", "G-Accel", "W-MPJPE100", "WA-MPJPE100", "RTE%", "jitter",
-                 "foot_sliding_mm", "G-MPJPE_unobserved", "coverage95", "state_NLL")  # fmt: skip
+                 "foot_sliding_mm", "G-MPJPE_observed", "G-MPJPE_unobserved", "coverage95", "state_NLL")  # fmt: skip
 
 
 def write_reports(rows: list[dict], out: Path, title: str = "GloPro evaluation") -> pd.DataFrame:

@@ -108,6 +108,7 @@ def evaluate_person(body: BodyModel, track: PersonTrack, pred: PersonPrediction,
         "RTE%": M.rte(pj[:, 0], gj[:, 0]),
         "jitter": M.jitter(pj[:, :24]),
         "foot_sliding_mm": M.foot_sliding(pj[:, list(FOOT_IDS)], gj[:, list(FOOT_IDS)]),
+        "G-MPJPE_observed": M.mpjpe(pj[:, :24], gj[:, :24], pred.observed[idx]) if pred.observed[idx].any() else float("nan"),
         "G-MPJPE_unobserved": M.mpjpe(pj[:, :24], gj[:, :24], ~pred.observed[idx]) if (~pred.observed[idx]).any() else float("nan"),
         "seconds_per_frame": pred.seconds_per_frame,
     }

@@ -123,7 +123,8 @@ def causal_filter(model: GloPro, obs: list[ImageInput | None], T_WC: torch.Tenso
         hist = (hist + [post])[-M:]
         Ts = (Ts + [T_k])[-M:]
         out.append(post)
-    template = next(g for g in out if g is not None)
-    nan = template.map(lambda a: torch.full_like(a, float("nan")))
+    from ..body.state import BodyState
+
+    nan = BodyGaussian(BodyState.neutral(1), torch.zeros(1, 85)).map(lambda a: torch.full_like(a, float("nan")))
     rows = BodyGaussian.cat([g if g is not None else nan for g in out])
     return rows, torch.tensor([o is not None for o in obs])

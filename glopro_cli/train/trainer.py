@@ -130,26 +130,32 @@ def _stack_states(items: list[tuple[PersonTrack, int]], offset: int) -> tuple[Bo
 
 
 def motion_loss(model: GloPro, items, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
-    """Motion stage: M noisy GT posteriors, then ``rollout`` predictions; with probability ½ per
-    step the next input is a fresh noisy observation, else the model's own (detached) prediction,
-    so it learns both to predict and to grow its variance while a person is unobserved."""
+    """Motion stage: M noisy GT posteriors, then ``rollout`` predictions. Each window has one gap
+    of random start and length (up to the whole rollout) in which the next input is the model's
+    own (detached) prediction instead of a fresh noisy observation, so it learns to predict
+    through occlusions and to grow its variance while a person is unobserved."""
     M = cfg.model.motion.history
     det = cfg.model.variant == "no-cov"
+    B = len(items)
+
+    def as_input(g: BodyGaussian) -> BodyGaussian:
+        return BodyGaussian(g.mean, torch.zeros_like(g.logvar)) if det else g
+
     hist, Ts = [], []
     for j in range(M):
         gt, T = _stack_states(items, j)
-        hist.append(noisy_posterior(gt, gen) if not det else BodyGaussian(noisy_posterior(gt, gen).mean, torch.zeros(gt.betas.shape[0], 85)))
+        hist.append(as_input(noisy_posterior(gt, gen)))
         Ts.append(T)
+    gap_start = torch.randint(0, cfg.rollout, (B,), generator=gen)
+    gap_len = torch.randint(0, cfg.rollout + 1, (B,), generator=gen)
     loss = 0.0
     for r in range(cfg.rollout):
         gt, T_k = _stack_states(items, M + r)
         xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k)
         loss = loss + nll(xi_M, gt, deterministic=det).mean()
-        observed = torch.rand((), generator=gen) < 0.5
-        nxt = noisy_posterior(gt, gen) if observed else xi_M.detach()
-        if det:
-            nxt = BodyGaussian(nxt.mean, torch.zeros_like(nxt.logvar))
-        hist = hist[1:] + [nxt]
+        unobserved = (r >= gap_start) & (r < gap_start + gap_len)
+        nxt = _select(unobserved, xi_M.detach(), noisy_posterior(gt, gen))
+        hist = hist[1:] + [as_input(nxt)]
         Ts = Ts[1:] + [T_k]
     return loss / cfg.rollout
 
