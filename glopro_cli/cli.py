@@ -288,9 +288,12 @@ def _frames_range(value: Optional[str]) -> Optional[tuple[int, int]]:
 
 @app.command("track")
 def track_cmd(
-    video: Path = typer.Argument(..., help="Input video (any format OpenCV reads)."),
+    video: Optional[Path] = typer.Argument(None, help="Input video (any format OpenCV reads)."),
     poses: Optional[Path] = typer.Option(None, "--poses", help="Camera trajectory, TUM format (T_WC)."),
-    intrinsics: Path = typer.Option(..., "--intrinsics", help="Intrinsics JSON or a 3x3 matrix text file."),
+    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="Intrinsics JSON or a 3x3 matrix text file."),
+    manifest: Optional[Path] = typer.Option(None, "--manifest", help="CSV of video,poses,intrinsics,output jobs (instead of VIDEO)."),
+    out_dir: Path = typer.Option(Path("."), "--out-dir", help="With --manifest: folder for relative outputs."),
+    shard: str = typer.Option("0/1", "--shard", help="With --manifest: run rows i, i+n, ... (i/n); finished outputs are skipped."),
     out: Path = typer.Option(Path("tracks.h5"), "--out", "-o", help="Output tracks file (HDF5)."),
     image_model: str = typer.Option("lift", "--image-model", help="lift (2D keypoints) | hmr (RGB crops)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_<image-model>.pt)."),
@@ -311,7 +314,7 @@ def track_cmd(
     """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from .tracking.run import TrackOptions, run_track
+    from .tracking.run import TrackOptions, run_manifest, run_track
 
     if image_model not in ("lift", "hmr"):
         raise typer.BadParameter(f"unknown image model {image_model!r}", param_hint="--image-model")
@@ -322,6 +325,13 @@ def track_cmd(
         detections=str(detections) if detections else None, tiles=tiles, max_people=max_people,
         max_age=max_age, resume=resume,
     )  # fmt: skip
+    if manifest is not None:
+        results = run_manifest(manifest, out_dir, shard, opts, log=lambda m: err.print(m, highlight=False))
+        if as_json:
+            typer.echo(json.dumps(results))
+        return
+    if video is None or intrinsics is None:
+        raise typer.BadParameter("give VIDEO and --intrinsics (or --manifest)")
     with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
                   TimeRemainingColumn(), console=err) as bar:  # fmt: skip
         task = bar.add_task("track", total=None, rate="")

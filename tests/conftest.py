@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 from glopro_cli.body.model import BodyModel, load_body_model
 from helpers import make_random_model_arrays

@@ -8,7 +8,6 @@ Keys (SMPL's): ``v_template (V,3)``, ``shapedirs (V,3,B)``, ``posedirs (V,3,207)
 
 from __future__ import annotations
 
-import hashlib
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +16,7 @@ import numpy as np
 import torch
 
 from ..errors import GloProError
-from ..paths import weights_dir
+from ..paths import sha256_of, weights_dir
 from .joints import SMPL_EXTRA_JOINT_VERTEX_IDS, SMPL_PARENTS
 from .restricted_pickle import load_restricted
 from .state import N_BETAS
@@ -28,14 +27,6 @@ REQUIRED_KEYS = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_t
 
 def default_model_path() -> Path:
     return weights_dir() / DEFAULT_MODEL_NAME
-
-
-def sha256_of(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 @dataclass

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import GloProError
-from ..paths import cache_dir
+from ..paths import cache_dir, sha256_of
 
 WHEEL = "mediapipe==0.10.14"
 # pip picks this one wheel whatever the local platform: the two .tflite files are platform-free
@@ -55,14 +55,6 @@ FETCH_HINT = "run `glopro models fetch` (needs access to PyPI)"
 def models_dir() -> Path:
     """Where the fetched models live: ``<cache>/models`` (``GLOPRO_CACHE`` overrides the cache)."""
     return cache_dir() / "models"
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def model_status(model_dir: Path | None = None) -> list[dict]:

@@ -16,9 +16,7 @@ import torch
 
 from ..body.model import load_body_model
 from ..body.propagation import monte_carlo, propagate_joints, propagate_vertices
-from ..body.state import BodyState
 from ..errors import GloProError
-from ..models.gaussian import BodyGaussian
 from ..models.glopro import load_checkpoint
 from ..models.inputs import lift_input
 
@@ -83,7 +81,7 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     det_times, lm_times, people = [], [], []
     for img in images[::6]:
         t0 = time.perf_counter()
-        cands = det.detect(img)
+        det.detect(img)
         det_times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         found = det(img)

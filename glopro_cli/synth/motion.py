@@ -118,7 +118,7 @@ def _posture(curves, phase: np.ndarray, t: np.ndarray, rng: np.random.Generator,
     yaw_osc = 0.10 * walk * np.sin(2 * np.pi * phase)
     for side, off, sgn in (("left", 0.0, 1.0), ("right", 0.5, -1.0)):
         p = phase + off
-        s, c = np.sin(2 * np.pi * p), np.cos(2 * np.pi * p)
+        s = np.sin(2 * np.pi * p)
         A_h = (0.34 + 0.24 * run) * jitter[0]
         hip = -walk * A_h * s - 1.25 * crouch
         # swing lasts half a cycle (while the hip moves forward, cos > 0); u is its progress.

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import Intrinsics
-from ..io.raster import LIGHT_W, NEAR, SUBPIX, Mesh, paint_meshes
+from ..io.raster import NEAR, SUBPIX, Mesh, paint_meshes
 
 
 # body parts by the SMPL joint that dominates a vertex's skinning

@@ -14,7 +14,6 @@ import torch
 
 from ..body.lbs import skin
 from ..body.model import BodyModel
-from ..body.state import BodyState
 from ..errors import GloProError
 from ..io.atomic import atomic_path
 from ..io.intrinsics import write_intrinsics

@@ -259,3 +259,61 @@ def run_track(
         "fps": round((n_frames - start) / max(elapsed, 1e-9), 2),
         "pose_valid_frames": int(pose_valid[:n_frames].sum()),
     }
+
+
+def read_manifest(path: Path) -> list[dict]:
+    """A CSV of jobs: columns ``video``, ``poses`` (may be empty: static camera), ``intrinsics``,
+    ``output``; relative paths are relative to the manifest's folder."""
+    import csv
+
+    path = Path(path)
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as e:
+        raise GloProError(f"cannot read manifest: {e.strerror}", path) from None
+    need = {"video", "intrinsics", "output"}
+    if not rows:
+        raise GloProError("the manifest has no rows", path)
+    missing = need - set(rows[0])
+    if missing:
+        raise GloProError(f"manifest lacks the columns {', '.join(sorted(missing))} (expected video, poses, intrinsics, output)", path)
+    base = path.parent
+    out = []
+    for i, r in enumerate(rows, 2):
+        if not r.get("video") or not r.get("intrinsics") or not r.get("output"):
+            raise GloProError("empty video, intrinsics or output", path, f"line {i}")
+        res = lambda p: (base / p) if p and not Path(p).is_absolute() else (Path(p) if p else None)  # noqa: E731
+        out.append({"video": res(r["video"]), "poses": res(r.get("poses", "")), "intrinsics": res(r["intrinsics"]),
+                    "output": Path(r["output"]), "line": i})  # fmt: skip
+    return out
+
+
+def parse_shard(value: str) -> tuple[int, int]:
+    try:
+        i, n = (int(x) for x in value.split("/"))
+    except ValueError:
+        raise GloProError(f"--shard expects i/n such as 0/4, got {value!r}") from None
+    if n < 1 or not 0 <= i < n:
+        raise GloProError(f"--shard {value}: need 0 <= i < n")
+    return i, n
+
+
+def run_manifest(manifest: Path, out_dir: Path, shard: str, opts: TrackOptions, log=lambda m: None) -> list[dict]:
+    """The manifest's rows of shard i/n (row index mod n == i), skipping outputs already
+    complete; no coordinator, so SLURM arrays or GNU parallel split the work."""
+    i, n = parse_shard(shard)
+    jobs = [j for k, j in enumerate(read_manifest(manifest)) if k % n == i]
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    for j in jobs:
+        out = j["output"] if j["output"].is_absolute() else out_dir / j["output"]
+        if out.is_file():
+            log(f"skip {out} (done)")
+            results.append({"output": str(out), "skipped": True})
+            continue
+        o = dataclasses.replace(opts, static_camera=opts.static_camera or j["poses"] is None,
+                                resume=partial_path(out).is_file())  # fmt: skip
+        log(f"{j['video']} -> {out}")
+        results.append(run_track(j["video"], out, j["intrinsics"], j["poses"], o, log=log))
+    return results

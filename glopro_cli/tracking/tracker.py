@@ -38,7 +38,7 @@ class TrackerConfig:
     w_iou: float = 1.0
     w_oks: float = 1.0
     w_maha: float = 0.5
-    max_cost: float = 2.0
+    max_cost: float = 2.45  # a lost track (no box overlap, no keypoint match) can still match on its root alone
     gate_chi2: float = 30.0  # root Mahalanobis² gate (3 dof)
     min_det_score: float = 0.5
 
@@ -123,6 +123,20 @@ class Tracker:
         feasible = (iou > 0.05) | (oks > 0.2) | (maha < c.gate_chi2)
         return np.where(feasible & (C < c.max_cost), C, INFEASIBLE)
 
+    def _motion_priors(self, live: list[Track], T_k: torch.Tensor) -> BodyGaussian:
+        """ξ_M of every live track, batched over tracks with equally long histories."""
+        groups: dict[int, list[int]] = {}
+        for i, t in enumerate(live):
+            groups.setdefault(len(t.history), []).append(i)
+        parts: dict[int, BodyGaussian] = {}
+        for n, idx in groups.items():
+            hist = [BodyGaussian.cat([live[i].history[j] for i in idx]) for j in range(n)]
+            T_hist = torch.stack([torch.stack(live[i].T_hist, 0) for i in idx])
+            g = self.model.motion_model(hist, T_hist, T_k[None].expand(len(idx), 4, 4))
+            for row, i in enumerate(idx):
+                parts[i] = g.map(lambda a, r=row: a[r : r + 1])
+        return BodyGaussian.cat([parts[i] for i in range(len(live))])
+
     def _image_priors(self, dets, image: np.ndarray | None) -> tuple[BodyGaussian | None, np.ndarray]:
         if not dets:
             return None, np.zeros(0, bool)
@@ -157,9 +171,7 @@ class Tracker:
         live = [t for t in self.tracks if t.history]
         xi_M = None
         if live:
-            # tracks are stepped one by one (histories differ in length), priors batched after
-            priors = [self.model.motion_model(t.history, torch.stack(t.T_hist, 0)[None], T_k[None]) for t in live]
-            xi_M = BodyGaussian.cat(priors)
+            xi_M = self._motion_priors(live, T_k)
         xi_I, finite = self._image_priors(dets, image)
         self.dropped_nonfinite += int((~finite).sum())
         usable = [i for i in range(len(dets)) if finite[i]]

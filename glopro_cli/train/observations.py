@@ -333,7 +333,7 @@ class CropSet:
         for name, ts in by_name.items():
             path = crops_path(root, name, size)
             if not path.is_file():
-                raise GloProError(f"no cached crops; run `glopro train --prepare crops` first", path)
+                raise GloProError("no cached crops; run `glopro train --prepare crops` first", path)
             z = np.load(path)
             crops = z["crops"]
             for row, (p, k) in enumerate(zip(z["person"], z["frame"])):

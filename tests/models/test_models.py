@@ -3,7 +3,6 @@ import math
 import pytest
 import torch
 
-from glopro_cli.body.state import BodyState
 from glopro_cli.geometry import se3
 from glopro_cli.models.fusion import kalman_fuse
 from glopro_cli.models.gaussian import BodyGaussian

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from glopro_cli.body.lbs import joints45, pose_chain, skin
+from glopro_cli.body.lbs import joints45, pose_chain
 from glopro_cli.body.state import BodyState
 from glopro_cli.geometry.rotations import rotvec_to_quat
 from glopro_cli.io.intrinsics import read_intrinsics

@@ -1,0 +1,157 @@
+"""The bad-input matrix: each case gives one line on stderr naming the file (and line/frame),
+exit code 2, and nothing under the output name — or, where the run can go on, a warning and a
+flagged, valid output."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+from helpers import run_cli
+
+
+def _track(clip, tmp_path, *extra, video=None, poses="default", intrinsics=None, out=None):
+    out = out or tmp_path / "out.h5"
+    args = ["track", video or clip / "video.mp4", "--intrinsics", intrinsics or clip / "intrinsics.json",
+            "--detections", clip / "dets.json", "-o", out, *extra]  # fmt: skip
+    if poses == "default":
+        args += ["--poses", clip / "traj.txt"]
+    elif poses is not None:
+        args += ["--poses", poses]
+    return run_cli(*args), out
+
+
+def _one_line_error(r, *needles):
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    lines = [ln for ln in r.stderr.strip().splitlines() if not ln.startswith("INFO")]
+    assert len(lines) == 1, r.stderr
+    for n in needles:
+        assert str(n) in lines[0], (n, lines[0])
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "truncated", "garbage"])
+def test_bad_video_is_a_one_line_error(kind, clip, tmp_path):
+    bad = tmp_path / "bad.mp4"
+    if kind == "empty":
+        bad.write_bytes(b"")
+    elif kind == "truncated":
+        bad.write_bytes((clip / "video.mp4").read_bytes()[:2000])
+    elif kind == "garbage":
+        bad.write_bytes(b"\x00\x01not a video" * 100)
+    r, out = _track(clip, tmp_path, video=bad)
+    _one_line_error(r, bad)
+    assert not out.exists() and not out.with_name(out.name + ".partial").exists()
+
+
+def test_video_that_fails_part_way_gives_a_warning_and_a_valid_output(clip, tmp_path):
+    data = (clip / "video.mp4").read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    r, out = _track(clip, tmp_path, video=cut)
+    if r.returncode == 2:  # the container index was lost with the tail: unreadable is also fine
+        _one_line_error(r, cut)
+        return
+    assert r.returncode == 0, r.stderr
+    with h5py.File(out) as f:
+        assert f.attrs["complete"] and f["frames/timestamp"].shape[0] > 0
+
+
+def test_zero_people_gives_an_empty_but_valid_file(clip, tmp_path):
+    empty = tmp_path / "none.json"
+    empty.write_text(json.dumps({"format": "glopro-detections", "version": 1, "width": 320, "height": 240, "frames": []}))
+    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
+                "--detections", empty, "-o", tmp_path / "o.h5", "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["tracks"] == 0
+    with h5py.File(tmp_path / "o.h5") as f:
+        assert len(f["tracks"]) == 0 and f.attrs["complete"]
+
+
+@pytest.mark.parametrize(
+    "lines,needle",
+    [
+        (["0.0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 1"], "line 2"),
+        (["0.0 0 0 0 0 0 0 1", "0.1 0 nan 0 0 0 0 1"], "NaN"),
+        (["0.0 0 0 0 0 0 0 2"], "not unit"),
+        (["0.0 0 0 0 0 0 0 1", "0.0 0 0 0 0 0 0 1"], "duplicate"),
+        (["0.5 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 0 1"], "decreasing"),
+        (["0.0 0 0 0 0 0 0 1", "0.1 a 0 0 0 0 0 1"], "not a number"),
+        ([], "no poses"),
+    ],
+)
+def test_bad_trajectory_names_the_line(lines, needle, clip, tmp_path):
+    traj = tmp_path / "traj.txt"
+    traj.write_text("# a comment\n" + "\n".join(lines) + "\n")
+    r, out = _track(clip, tmp_path, poses=traj)
+    _one_line_error(r, traj, needle)
+    assert not out.exists()
+
+
+def test_trajectory_covering_part_of_the_video_flags_the_rest(clip, tmp_path):
+    lines = [ln for ln in (clip / "traj.txt").read_text().splitlines() if not ln.startswith("#")]
+    traj = tmp_path / "half.txt"
+    traj.write_text("\n".join(lines[:36]) + "\n")
+    r, out = _track(clip, tmp_path, poses=traj)
+    assert r.returncode == 0, r.stderr
+    assert "outside the trajectory" in r.stderr
+    with h5py.File(out) as f:
+        valid = f["frames/pose_valid"][()]
+        assert valid[:36].all() and not valid[40:].any()
+        assert np.isnan(f["frames/T_WC"][()][40:]).all()
+
+
+@pytest.mark.parametrize(
+    "content,needle",
+    [
+        (None, "not found"),
+        ('{"fx": 500, "fy": 500, "cx": 160}', "missing keys"),
+        ('{"fx": -5, "fy": 500, "cx": 160, "cy": 120, "width": 320, "height": 240}', "positive"),
+        ('{"fx": 500, "fy": 500, "cx": 900, "cy": 120, "width": 320, "height": 240}', "outside"),
+        ('{"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}', "640x480 but the video is 320x240"),
+        ("{not json", "not valid JSON"),
+    ],
+)
+def test_bad_intrinsics_are_one_line_errors(content, needle, clip, tmp_path):
+    path = tmp_path / "K.json"
+    if content is not None:
+        path.write_text(content)
+    r, out = _track(clip, tmp_path, intrinsics=path)
+    if content is None:
+        assert r.returncode == 2 and "K.json" in r.stderr
+        return
+    _one_line_error(r, path, needle)
+    assert not out.exists()
+
+
+def test_unwritable_output_location(clip, tmp_path):
+    r, _ = _track(clip, tmp_path, out=tmp_path / "no" / "such" / "dir" / "o.h5")
+    _one_line_error(r, "output folder does not exist")
+
+
+def test_corrupted_checkpoint_is_a_one_line_error(clip, tmp_path):
+    from glopro_cli.paths import weights_dir
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes((weights_dir() / "glopro_lift.pt").read_bytes()[:5000])
+    r, out = _track(clip, tmp_path, "--weights", bad)
+    _one_line_error(r, bad, "checkpoint")
+    assert not out.exists()
+
+
+def test_manifest_runs_its_shard_and_skips_finished_outputs(clip, tmp_path):
+    rows = ["video,poses,intrinsics,output"]
+    for i in range(3):
+        rows.append(f"{clip / 'video.mp4'},{clip / 'traj.txt'},{clip / 'intrinsics.json'},out{i}.h5")
+    man = tmp_path / "jobs.csv"
+    man.write_text("\n".join(rows) + "\n")
+    base = ["track", "--manifest", man, "--out-dir", tmp_path, "--detections", clip / "dets.json", "--json"]
+    r = run_cli(*base, "--shard", "1/2")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "out1.h5").is_file() and not (tmp_path / "out0.h5").exists()
+    r = run_cli(*base, "--shard", "0/2")
+    assert r.returncode == 0 and (tmp_path / "out0.h5").is_file() and (tmp_path / "out2.h5").is_file()
+    r = run_cli(*base, "--shard", "0/2")
+    assert all(x.get("skipped") for x in json.loads(r.stdout))
+    r = run_cli(*base, "--shard", "3/2")
+    assert r.returncode == 2

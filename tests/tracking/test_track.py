@@ -1,0 +1,152 @@
+import json
+import os
+import signal
+
+import h5py
+import numpy as np
+import pytest
+
+from glopro_cli.errors import GloProError
+from glopro_cli.io.hdf5_tracks import TRACK_FIELDS, read_tracks
+from glopro_cli.io.threedpw import read_3dpw
+from glopro_cli.tracking.run import TrackOptions, run_track
+
+from helpers import run_cli
+from tracking.conftest import GAP
+
+
+def _track(clip, out, **kw):
+    opts = TrackOptions(detections=str(clip / "dets.json"), flush_every=20, **kw)
+    return run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
+
+
+@pytest.fixture(scope="module")
+def tracks_file(clip):
+    out = clip / "tracks.h5"
+    _track(clip, out)
+    return out
+
+
+def _person_of_track(data, seq):
+    """GT person index of each track, by the image distance of the roots."""
+    K = seq.K
+    out = {}
+    for tid, tr in data["tracks"].items():
+        fi = tr["frame_index"]
+        uv = (tr["camera/root"] @ K.T)[:, :2] / (tr["camera/root"] @ K.T)[:, 2:]
+        d = []
+        for p in range(seq.n_persons):
+            g = seq.poses2d[p, fi, :2, 8:12:3].mean(-1)  # mid-hip of OpenPose (hips 8 and 11)
+            d.append(np.nanmean(np.linalg.norm(uv - g, axis=-1)))
+        out[tid] = int(np.argmin(d))
+    return out
+
+
+def test_one_track_per_person_and_the_same_id_through_an_occlusion(clip, tracks_file):
+    data = read_tracks(tracks_file)
+    seq = read_3dpw(clip / "sequenceFiles/test/synth_000.pkl")
+    assert len(data["tracks"]) == 2
+    owner = _person_of_track(data, seq)
+    assert sorted(owner.values()) == [0, 1]
+    tr = data["tracks"][next(t for t, p in owner.items() if p == 0)]
+    fi = list(tr["frame_index"])
+    assert all(k in fi for k in GAP)  # predicted through the gap, same id
+    rows = [fi.index(k) for k in GAP]
+    assert not tr["observed"][rows].any()
+    assert tr["observed"][fi.index(GAP[0] - 1)] and tr["observed"][fi.index(GAP[-1] + 1)]
+    # root uncertainty grows while the person is unobserved
+    root_var = tr["camera/transl_var"][rows].sum(-1)
+    assert np.all(np.diff(root_var) > 0)
+    assert root_var[-1] > 2 * tr["camera/transl_var"][fi.index(GAP[0] - 1)].sum()
+
+
+def test_world_root_is_the_camera_root_moved_by_T_WC(tracks_file):
+    data = read_tracks(tracks_file)
+    T = data["frames"]["T_WC"]
+    for tr in data["tracks"].values():
+        Tk = T[tr["frame_index"]]
+        world = np.einsum("nab,nb->na", Tk[:, :3, :3], tr["camera/root"]) + Tk[:, :3, 3]
+        assert np.allclose(world, tr["world/root"], atol=1e-4)
+
+
+def test_tracks_file_matches_the_schema(tracks_file):
+    with h5py.File(tracks_file) as f:
+        assert f.attrs["format"] == "glopro-tracks" and f.attrs["format_version"] == 1 and f.attrs["complete"]
+        for k in ("glopro_version", "created_utc", "intrinsics", "fps", "video_width", "video_height",
+                  "body_model", "body_model_sha256", "weights", "weights_sha256", "config"):  # fmt: skip
+            assert k in f.attrs
+        json.loads(f.attrs["config"])
+        F = f["frames/timestamp"].shape[0]
+        assert F == 72 and f["frames/T_WC"].shape == (F, 4, 4) and f["frames/pose_valid"].dtype == bool
+        assert "_resume" not in f
+        for tid in f["tracks"]:
+            g = f["tracks"][tid]
+            T = g["frame_index"].shape[0]
+            for field, (shape, dtype) in TRACK_FIELDS.items():
+                ds = g[field]
+                assert ds.shape == (T, *shape) and ds.dtype == dtype, field
+                if ds.dtype.kind == "f":
+                    assert np.isfinite(ds[()]).all(), field
+            for q in ("camera/body_pose", "camera/global_orient", "world/global_orient"):
+                assert np.allclose(np.linalg.norm(g[q][()], axis=-1), 1, atol=1e-4)
+            for v in ("camera/betas_var", "camera/body_pose_var", "camera/global_orient_var", "camera/transl_var"):
+                assert (g[v][()] > 0).all()
+            assert np.all(np.linalg.eigvalsh(g["world/joints_cov"][()].astype(np.float64)) > -1e-9)
+            assert np.all(np.diff(g["frame_index"][()]) > 0)
+
+
+def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(clip, tracks_file, monkeypatch):
+    out = clip / "interrupted.h5"
+    opts = TrackOptions(detections=str(clip / "dets.json"), flush_every=20)
+
+    def interrupt_at_45(k, n):
+        if k == 45:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    with pytest.raises(GloProError, match="--resume"):
+        run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts, progress=interrupt_at_45)
+    assert not out.exists()
+    partial = out.with_name(out.name + ".partial")
+    with h5py.File(partial) as f:  # a valid, readable partial file
+        assert f.attrs["frames_done"] == 45 and not f.attrs["complete"]
+    opts.resume = True
+    run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
+    a, b = read_tracks(tracks_file), read_tracks(out)
+    assert a["tracks"].keys() == b["tracks"].keys()
+    for tid in a["tracks"]:
+        for field in TRACK_FIELDS:
+            assert np.allclose(a["tracks"][tid][field], b["tracks"][tid][field], atol=1e-6, equal_nan=True), field
+    assert np.array_equal(a["frames"]["timestamp"], b["frames"]["timestamp"])
+
+
+def test_track_cli_prints_a_json_summary(clip, tmp_path):
+    out = tmp_path / "t.h5"
+    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
+                "--detections", clip / "dets.json", "-o", out, "--json")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    assert s["frames"] == 72 and s["tracks"] == 2 and s["observed"] > 0 and s["predicted"] >= len(GAP)
+    assert out.is_file()
+
+
+def test_track_without_poses_needs_static_camera(clip, tmp_path):
+    r = run_cli("track", clip / "video.mp4", "--intrinsics", clip / "intrinsics.json", "--detections",
+                clip / "dets.json", "-o", tmp_path / "t.h5")  # fmt: skip
+    assert r.returncode == 2 and "--static-camera" in r.stderr
+    assert not (tmp_path / "t.h5").exists()
+
+
+def test_exports_write_coloured_ply_meshes_and_smplx_npz(tracks_file, tmp_path):
+    import trimesh
+
+    r = run_cli("export", "ply", tracks_file, "--out", tmp_path / "ply", "--frames", "0:10", "--frame", "world")
+    assert r.returncode == 0, r.stderr
+    plys = sorted((tmp_path / "ply").glob("*.ply"))
+    assert len(plys) >= 10 and (tmp_path / "ply/legend.png").is_file()
+    m = trimesh.load(plys[0], process=False)
+    assert len(m.vertices) == 6890 and m.visual.vertex_colors.shape == (6890, 4)
+    assert b"vertex colour: positional std" in plys[0].read_bytes()[:2000]
+    r = run_cli("export", "npz", tracks_file, "--out", tmp_path / "p.npz")
+    assert r.returncode == 0, r.stderr
+    z = np.load(tmp_path / "p.npz")
+    assert z["track000_world_body_pose"].shape[1] == 69 and z["track000_camera_global_orient"].shape[1] == 3
