@@ -71,14 +71,32 @@ class GloPro(nn.Module):
         return self.fusion(xi_I, xi_M), xi_I, xi_M
 
 
-def save_checkpoint(path: str | Path, model: GloPro, extra: dict | None = None) -> None:
-    """State dict + the resolved config as JSON (loadable with ``weights_only=True``)."""
+REACQUIRE_GAP = 2  # frames without a detection after which a new detection restarts the history
+
+
+def push_history(
+    hist: list[BodyGaussian], Ts: list[torch.Tensor], post: BodyGaussian, T_k: torch.Tensor, M: int, reacquired: bool
+) -> tuple[list[BodyGaussian], list[torch.Tensor]]:
+    """The motion model's input after frame k: the last M posteriors. When a person is seen again
+    after a gap (``reacquired``), the predictions made during the gap are dropped: the jump from
+    the last prediction to the new posterior is not motion, and would read as a huge velocity."""
+    if reacquired:
+        return [post], [T_k]
+    return (hist + [post])[-M:], (Ts + [T_k])[-M:]
+
+
+def save_checkpoint(path: str | Path, model: GloPro, extra: dict | None = None, half: bool = False) -> None:
+    """State dict + the resolved config as JSON (loadable with ``weights_only=True``);
+    ``half`` stores floating-point tensors as fp16 (shipped weights; loading makes them fp32)."""
     from ..io.atomic import atomic_path
 
+    sd = model.state_dict()
+    if half:
+        sd = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
     blob = {
         "format": CHECKPOINT_FORMAT,
         "config": json.dumps(model.cfg.to_dict()),
-        "state_dict": model.state_dict(),
+        "state_dict": sd,
         "extra": json.dumps(extra or {}),
     }
     with atomic_path(path) as tmp:
@@ -114,14 +132,15 @@ def causal_filter(model: GloPro, obs: list[ImageInput | None], T_WC: torch.Tenso
     hist: list[BodyGaussian] = []
     Ts: list[torch.Tensor] = []
     out: list[BodyGaussian | None] = []
+    misses = 0
     for k, o in enumerate(obs):
         if not hist and o is None:
             out.append(None)
             continue
         T_k = T_WC[k : k + 1].float()
         post, _, _ = model.step(o, hist, torch.stack(Ts, 1) if hist else None, T_k)
-        hist = (hist + [post])[-M:]
-        Ts = (Ts + [T_k])[-M:]
+        hist, Ts = push_history(hist, Ts, post, T_k, M, reacquired=o is not None and misses >= REACQUIRE_GAP)
+        misses = 0 if o is not None else misses + 1
         out.append(post)
     from ..body.state import BodyState
 

@@ -22,7 +22,7 @@ from ..body.model import BodyModel
 from ..body.state import ErrSlices
 from ..geometry.camera import Intrinsics, project
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import GloPro
+from ..models.glopro import REACQUIRE_GAP, GloPro, push_history
 from ..models.inputs import lift_input
 from ..train.losses import JOINT_IDS, LANDMARK_IDS
 
@@ -213,8 +213,7 @@ class Tracker:
 
     def _record(self, t: Track, res: FrameResult, T_k: torch.Tensor, hit: bool) -> list[tuple[int, FrameResult]]:
         M = self.model.cfg.motion.history
-        t.history = (t.history + [res.posterior])[-M:]
-        t.T_hist = (t.T_hist + [T_k])[-M:]
+        t.history, t.T_hist = push_history(t.history, t.T_hist, res.posterior, T_k, M, reacquired=hit and t.misses >= REACQUIRE_GAP)
         if hit:
             t.hits += 1
             t.misses = 0

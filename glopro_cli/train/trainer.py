@@ -22,7 +22,7 @@ from ..body.model import BodyModel, load_body_model
 from ..body.state import BodyState, ErrSlices
 from ..errors import GloProError
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import GloPro, GloProConfig, load_checkpoint, save_checkpoint
+from ..models.glopro import REACQUIRE_GAP, GloPro, GloProConfig, load_checkpoint, save_checkpoint
 from .data import PersonTrack, load_tracks, sequence_files
 from .losses import LossWeights, beta_prior, nll, reprojection_terms
 from .observations import Observations, load_observations
@@ -187,6 +187,7 @@ def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainC
     # a gap of 0-10 frames per window, somewhere after the first frames
     gap_start = torch.randint(2, cfg.window, (B,), generator=gen)
     gap_len = torch.randint(0, 11, (B,), generator=gen)
+    misses = torch.zeros(B, dtype=torch.long)
     for j in range(cfg.window):
         gt, T_k = _stack_states(items, j)
         frames = [s + j for _, s in items]
@@ -202,6 +203,12 @@ def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainC
             fused = model.fusion(xi_I, xi_M) if xi_I is not None else xi_M
             post = _select(seen, fused, xi_M)
         loss = loss + nll(post, gt, deterministic=det).mean()
+        # as push_history at inference: a row seen again after a gap restarts its history
+        reacquired = seen & (misses >= REACQUIRE_GAP)
+        if reacquired.any():
+            hist = [_select(reacquired, post, h) for h in hist]
+            Ts = [torch.where(reacquired[:, None, None], T_k, T) for T in Ts]
+        misses = torch.where(seen, torch.zeros_like(misses), misses + 1)
         hist = (hist + [post])[-M:]
         Ts = (Ts + [T_k])[-M:]
     return loss / cfg.window
