@@ -286,6 +286,35 @@ def _frames_range(value: Optional[str]) -> Optional[tuple[int, int]]:
         raise typer.BadParameter(f"expected START:END frame indices such as 0:100, got {value!r}") from None
 
 
+class _LazyProgress:
+    """A progress bar with frames/s that appears at the first update, so that errors found
+    before any work starts stay a single line on stderr."""
+
+    def __init__(self, label: str):
+        self.label = label
+        self.bar = None
+        self.t0 = None
+
+    def update(self, k: int, n: int) -> None:
+        import time
+
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        if self.bar is None:
+            self.bar = Progress(TextColumn(self.label), BarColumn(), MofNCompleteColumn(),
+                                TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), console=err)  # fmt: skip
+            self.bar.start()
+            self.task = self.bar.add_task(self.label, total=n or None, rate="")
+            self.t0 = (time.perf_counter(), k)
+        dt = time.perf_counter() - self.t0[0]
+        rate = f"{(k - self.t0[1]) / dt:.1f} frames/s" if dt > 0 else ""
+        self.bar.update(self.task, completed=k, total=n or None, rate=rate)
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
 @app.command("track")
 def track_cmd(
     video: Optional[Path] = typer.Argument(None, help="Input video (any format OpenCV reads)."),
@@ -312,8 +341,6 @@ def track_cmd(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
 ):
     """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
     from .tracking.run import TrackOptions, run_manifest, run_track
 
     if image_model not in ("lift", "hmr"):
@@ -332,21 +359,12 @@ def track_cmd(
         return
     if video is None or intrinsics is None:
         raise typer.BadParameter("give VIDEO and --intrinsics (or --manifest)")
-    with Progress(TextColumn("tracking"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
-                  TimeRemainingColumn(), console=err) as bar:  # fmt: skip
-        task = bar.add_task("track", total=None, rate="")
-        t0 = [None]
-
-        def progress(k, n):
-            import time as _time
-
-            t0[0] = t0[0] or (_time.perf_counter(), k)
-            dt = _time.perf_counter() - t0[0][0]
-            rate = f"{(k - t0[0][1]) / dt:.1f} frames/s" if dt > 0 else ""
-            bar.update(task, completed=k, total=n, rate=rate)
-
-        summary = run_track(video, out, intrinsics, poses, opts, progress=progress,
+    bar = _LazyProgress("tracking")
+    try:
+        summary = run_track(video, out, intrinsics, poses, opts, progress=bar.update,
                             log=lambda m: err.print(m, highlight=False))  # fmt: skip
+    finally:
+        bar.stop()
     err.print(f"wrote {out}: {summary['tracks']} tracks over {summary['frames']} frames "
               f"({summary['fps']} frames/s)", highlight=False)  # fmt: skip
     if as_json:

@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 
 from glopro_cli.body.model import BodyModel, load_body_model
-from helpers import make_random_model_arrays
+from helpers import GAP, make_random_model_arrays
+from glopro_cli.detect.json_io import write_detections
+from glopro_cli.detect.sources import ThreeDPWSource
+from glopro_cli.io.threedpw import read_3dpw
+from glopro_cli.synth.scene import SynthConfig, make_sequence
 
 @pytest.fixture(scope="session")
 def random_model_path(tmp_path_factory) -> Path:
@@ -28,3 +32,19 @@ def open_model() -> BodyModel:
     return load_body_model()
 
 
+# A short synthetic clip with GT-derived detections; person 0's detections are removed for the
+# frames GAP (an occlusion the tracker must bridge with its motion model).
+@pytest.fixture(scope="session")
+def clip(tmp_path_factory, open_model):
+    out = tmp_path_factory.mktemp("clip")
+    cfg = SynthConfig(frames=72, persons=2, camera="handheld", resolution=(320, 240), seed=11, images=False,
+                      occluders=0, split="test")  # fmt: skip
+    make_sequence(open_model, cfg, 0, out, single=True)
+    seq = read_3dpw(out / "sequenceFiles/test/synth_000.pkl")
+    src = ThreeDPWSource(seq)
+    frames = {}
+    for k in range(seq.n_frames):
+        dets = src(k)
+        frames[k] = [d for d in dets if not (d.person == 0 and k in GAP)]
+    write_detections(out / "dets.json", frames, 320, 240)
+    return out

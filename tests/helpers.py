@@ -8,6 +8,8 @@ import torch
 from glopro_cli.body.joints import SMPL_PARENTS
 from glopro_cli.body.state import BodyState
 
+GAP = range(30, 42)  # frames of the test clip without person 0's detections
+
 # A rough SMPL-like rest skeleton (metres, Y up, facing +Z) to hang random vertices on.
 REST_JOINTS = np.array([
     [0.00, -0.22, 0.03], [0.07, -0.31, 0.02], [-0.07, -0.31, 0.02], [0.00, -0.11, 0.00],

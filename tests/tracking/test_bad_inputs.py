@@ -45,16 +45,27 @@ def test_bad_video_is_a_one_line_error(kind, clip, tmp_path):
 
 
 def test_video_that_fails_part_way_gives_a_warning_and_a_valid_output(clip, tmp_path):
-    data = (clip / "video.mp4").read_bytes()
-    cut = tmp_path / "cut.mp4"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
-    r, out = _track(clip, tmp_path, video=cut)
-    if r.returncode == 2:  # the container index was lost with the tail: unreadable is also fine
-        _one_line_error(r, cut)
-        return
+    """An AVI (MJPEG) cut in the middle decodes up to the cut: the run warns and writes the
+    frames it could decode."""
+    import cv2
+
+    avi = tmp_path / "cut.avi"
+    w = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), 30, (320, 240))
+    cap = cv2.VideoCapture(str(clip / "video.mp4"))
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        w.write(f)
+    w.release()
+    data = avi.read_bytes()
+    avi.write_bytes(data[: int(len(data) * 0.6)])
+    r, out = _track(clip, tmp_path, video=avi)
     assert r.returncode == 0, r.stderr
+    assert "ended at frame" in r.stderr
     with h5py.File(out) as f:
-        assert f.attrs["complete"] and f["frames/timestamp"].shape[0] > 0
+        n = f["frames/timestamp"].shape[0]
+        assert f.attrs["complete"] and 10 < n < 72
 
 
 def test_zero_people_gives_an_empty_but_valid_file(clip, tmp_path):
@@ -71,7 +82,7 @@ def test_zero_people_gives_an_empty_but_valid_file(clip, tmp_path):
 @pytest.mark.parametrize(
     "lines,needle",
     [
-        (["0.0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 1"], "line 2"),
+        (["0.0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 1"], "line 3"),  # line 1 is a comment
         (["0.0 0 0 0 0 0 0 1", "0.1 0 nan 0 0 0 0 1"], "NaN"),
         (["0.0 0 0 0 0 0 0 2"], "not unit"),
         (["0.0 0 0 0 0 0 0 1", "0.0 0 0 0 0 0 0 1"], "duplicate"),

@@ -11,8 +11,7 @@ from glopro_cli.io.hdf5_tracks import TRACK_FIELDS, read_tracks
 from glopro_cli.io.threedpw import read_3dpw
 from glopro_cli.tracking.run import TrackOptions, run_track
 
-from helpers import run_cli
-from tracking.conftest import GAP
+from helpers import GAP, run_cli
 
 
 def _track(clip, out, **kw):
