@@ -15,7 +15,7 @@ import torch
 from ..body.lbs import joints45, pose_chain, skin
 from ..body.model import BodyModel
 from ..body.propagation import joints45_points, propagate_points
-from ..body.state import BodyState
+from ..body.state import BodyState, ErrSlices
 from ..errors import GloProError
 from ..geometry.camera import pixel_rays
 from ..models.gaussian import BodyGaussian
@@ -114,7 +114,7 @@ def evaluate_person(body: BodyModel, track: PersonTrack, pred: PersonPrediction,
     }
     # for the trajectory plot: world roots and the root covariance rotated into the world
     Rw = T[:, :3, :3].double().numpy()
-    var_r = g.var[:, 79:82].double().numpy()
+    var_r = g.var[:, ErrSlices.r_CH].double().numpy()
     out["_traj"] = (gj[:, 0], pj[:, 0], Rw @ (var_r[..., None] * Rw.transpose(0, 2, 1)))
     if calibrated:
         # χ² is invariant to the frame: compare in the camera frame

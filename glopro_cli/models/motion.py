@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from ..body.state import ERR_DIM, BodyState
+from ..body.state import ERR_DIM, BodyState, split_err
 from ..geometry import se3
 from ..geometry.rotations import quat_boxplus, quat_conj, quat_to_rotmat
 from .gaussian import BodyGaussian
@@ -47,7 +47,7 @@ class MotionModel(nn.Module):
         self.cfg = cfg or MotionModelConfig()
         self.gru = nn.GRU(STEP_DIM, self.cfg.hidden, num_layers=self.cfg.layers, batch_first=True)
         # mean change: dβ (10), dθ rotation vectors (69), root translation (3) and rotation (3)
-        self.mean_head = ResMLP(self.cfg.hidden, self.cfg.hidden, 10 + 69 + 6, blocks=1, zero_last=True)
+        self.mean_head = ResMLP(self.cfg.hidden, self.cfg.hidden, ERR_DIM, blocks=1, zero_last=True)
         self.var_head = ResMLP(self.cfg.hidden + ERR_DIM, self.cfg.hidden, ERR_DIM, blocks=1)
 
     def _features(self, g: BodyGaussian) -> torch.Tensor:
@@ -81,12 +81,13 @@ class MotionModel(nn.Module):
         q_prev_inv = quat_conj(prev.q_CH)
         r_guess = -(quat_to_rotmat(q_prev_inv) @ prev.r_CH[..., None])[..., 0]
         last = rel[-1].mean
-        d = self.mean_head(h)
+        # the mean change has the error state's layout: β, θ, r, q
+        d = split_err(self.mean_head(h))
         mean_H = BodyState(
-            betas=last.betas + d[:, :10],
-            theta=quat_boxplus(last.theta, d[:, 10:79].reshape(-1, 23, 3)),
-            r_CH=r_guess + d[:, 79:82],
-            q_CH=quat_boxplus(q_prev_inv, d[:, 82:85]),
+            betas=last.betas + d["betas"],
+            theta=quat_boxplus(last.theta, d["theta"]),
+            r_CH=r_guess + d["r_CH"],
+            q_CH=quat_boxplus(q_prev_inv, d["q_CH"]),
         ).normalized()
         if self.cfg.deterministic:
             logvar = torch.zeros_like(rel[-1].logvar)

@@ -20,6 +20,7 @@ import torch
 
 from ..body.model import BodyModel, load_body_model, sha256_of
 from ..body.propagation import propagate_joints
+from ..body.state import ErrSlices, split_err
 from ..errors import GloProError
 from ..geometry.rotations import quat_product, rotmat_to_quat
 from ..io import video as video_io
@@ -78,7 +79,6 @@ def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndar
     with full covariances, and the 45 joints in the world with their 3×3 covariances."""
     g = BodyGaussian.cat([r.posterior for r in rows]).map(lambda a: a.float())
     m, var = g.mean, g.var
-    R_ = len(rows)
     T = torch.as_tensor(np.stack([r.T_WC for r in rows]), dtype=torch.float32)
     bad = ~torch.isfinite(T).all(-1).all(-1)
     T = torch.where(bad[:, None, None], torch.eye(4), T)
@@ -87,13 +87,13 @@ def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndar
     J0 = tens["J_template"][0] + m.betas @ tens["dJ_dbetas"][0].T
     j_mean, j_cov = propagate_joints(body, m, var)
     root_W = (Rw @ m.r_CH[..., None])[..., 0] + tw
-    v = var.numpy()
+    parts = {k: v.numpy() for k, v in split_err(var).items()}  # betas (R,10), theta (R,23,3), r_CH, q_CH
     world = {
         "world/root": root_W,
         "world/transl": root_W - J0,
-        "world/transl_cov": Rw @ torch.diag_embed(var[:, 79:82]) @ Rw.transpose(1, 2),
+        "world/transl_cov": Rw @ torch.diag_embed(var[:, ErrSlices.r_CH]) @ Rw.transpose(1, 2),
         "world/global_orient": quat_product(rotmat_to_quat(Rw), m.q_CH),
-        "world/global_orient_cov": Rw @ torch.diag_embed(var[:, 82:85]) @ Rw.transpose(1, 2),
+        "world/global_orient_cov": Rw @ torch.diag_embed(var[:, ErrSlices.q_CH]) @ Rw.transpose(1, 2),
         "world/joints": j_mean @ Rw.transpose(1, 2) + tw[:, None],
         "world/joints_cov": Rw[:, None] @ j_cov @ Rw[:, None].transpose(-1, -2),
     }
@@ -107,13 +107,13 @@ def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndar
         "bbox": np.stack([r.bbox for r in rows]).astype(np.float32),
         "keypoints2d": np.stack([r.keypoints2d for r in rows]).astype(np.float32),
         "camera/betas": m.betas.numpy(),
-        "camera/betas_var": v[:, 0:10],
+        "camera/betas_var": parts["betas"],
         "camera/body_pose": m.theta.numpy(),
-        "camera/body_pose_var": v[:, 10:79].reshape(R_, 23, 3),
+        "camera/body_pose_var": parts["theta"],
         "camera/global_orient": m.q_CH.numpy(),
-        "camera/global_orient_var": v[:, 82:85],
+        "camera/global_orient_var": parts["q_CH"],
         "camera/transl": (m.r_CH - J0).numpy(),
-        "camera/transl_var": v[:, 79:82],
+        "camera/transl_var": parts["r_CH"],
         "camera/root": m.r_CH.numpy(),
     })  # fmt: skip
     return out
