@@ -13,6 +13,7 @@ ignored and states stay in camera frames.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -25,6 +26,11 @@ from .gaussian import BodyGaussian
 from .layers import ResMLP, bounded_logvar, rotmat_to_rot6d
 
 STEP_DIM = 10 + 23 * 6 + 3 + 6 + ERR_DIM  # β, θ (6D), r, q (6D), log-variances
+# The smallest σ the motion model reads (m or rad): inputs are clamped to the range it was
+# trained on (the trainer's noise starts at 0.01 with a ×e^±0.9 spread); an image prior can be
+# far more confident on joints that barely move, and a GRU fed such values extrapolates badly.
+MIN_INPUT_SIGMA = 0.005
+_MIN_INPUT_LOGVAR = 2 * math.log(MIN_INPUT_SIGMA)
 
 
 @dataclass
@@ -55,7 +61,7 @@ class MotionModel(nn.Module):
         B = m.betas.shape[0]
         return torch.cat([
             m.betas, rotmat_to_rot6d(quat_to_rotmat(m.theta)).reshape(B, -1), m.r_CH,
-            rotmat_to_rot6d(quat_to_rotmat(m.q_CH)), g.logvar,
+            rotmat_to_rot6d(quat_to_rotmat(m.q_CH)), g.logvar.clamp_min(_MIN_INPUT_LOGVAR),
         ], -1)  # fmt: skip
 
     def forward(self, history: list[BodyGaussian], T_WC_hist: torch.Tensor, T_WC_k: torch.Tensor) -> BodyGaussian:
@@ -92,7 +98,7 @@ class MotionModel(nn.Module):
         if self.cfg.deterministic:
             logvar = torch.zeros_like(rel[-1].logvar)
         else:
-            logvar = bounded_logvar(self.var_head(torch.cat([h, rel[-1].logvar], -1)))
+            logvar = bounded_logvar(self.var_head(torch.cat([h, rel[-1].logvar.clamp_min(_MIN_INPUT_LOGVAR)], -1)))
         g_H = BodyGaussian(mean_H, logvar)
         # back into C_k: T_{C_k H_{k−1}} = T_{W C_k}⁻¹ T_{W H_{k−1}}
         g = g_H.transformed(se3.inverse(T_WC_k) @ T_WH_last)

@@ -113,11 +113,14 @@ class _Windows:
         self.length = length
         self.rng = rng
 
-    def sample(self, n: int) -> list[tuple[PersonTrack, int]]:
+    def sample(self, n: int, accept=None) -> list[tuple[PersonTrack, int]]:
+        """n random windows; ``accept(track, start)`` filters them (e.g. a detection at the start)."""
         out = []
-        for _ in range(n):
+        while len(out) < n:
             t = self.tracks[int(self.rng.integers(len(self.tracks)))]
-            out.append((t, int(self.rng.integers(0, t.n_frames - self.length + 1))))
+            s = int(self.rng.integers(0, t.n_frames - self.length + 1))
+            if accept is None or accept(t, s):
+                out.append((t, s))
         return out
 
 
@@ -193,8 +196,6 @@ def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainC
         frames = [s + j for _, s in items]
         o = Observations.batch([obs_by_track[(t.name, t.person)] for t, _ in items], frames, [t.intrinsics for t, _ in items])
         seen = o.found & ~((j >= gap_start) & (j < gap_start + gap_len))
-        if j == 0:
-            seen = torch.ones_like(seen)  # a track starts with a detection
         xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k) if hist else None
         xi_I = model.image_model(o.image_input) if seen.any() else None
         if xi_M is None:
@@ -292,8 +293,9 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                 elif cfg.stage == "image":
                     batch = Observations.training_batch(obs, windows, cfg.batch, body, crops, rng)
                     loss, _ = image_loss(model, body, batch, cfg)
-                else:
-                    loss = fusion_loss(model, body, windows.sample(cfg.batch), obs, cfg, gen)
+                else:  # a track starts with a detection
+                    starts = windows.sample(cfg.batch, lambda t, s: bool(obs[(t.name, t.person)].found[s]))
+                    loss = fusion_loss(model, body, starts, obs, cfg, gen)
                 if not torch.isfinite(loss):
                     raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
                 opt.zero_grad()
