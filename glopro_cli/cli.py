@@ -493,6 +493,8 @@ def _eval_variants(image_model: str, variant: str, wdir: Optional[Path]) -> dict
 
     wdir = wdir or weights_dir()
     names = ["full", "no-world", "no-cov"] if variant == "all" else [variant]
+    if image_model == "hmr" and variant == "all":
+        names = ["full"]  # the hmr model is shipped for the full variant only
     out = {}
     for v in names:
         p = wdir / (f"glopro_{image_model}.pt" if v == "full" else f"glopro_{image_model}_{v}.pt")

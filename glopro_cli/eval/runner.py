@@ -38,29 +38,38 @@ class PersonPrediction:
     seconds_per_frame: float
 
 
-def predict_person(model: GloPro, track: PersonTrack, obs: TrackObservations) -> PersonPrediction:
+def predict_person(model: GloPro, track: PersonTrack, obs: TrackObservations, crops: dict | None = None) -> PersonPrediction:
+    """The causal filter over one GT-associated person; ``crops`` (frame -> RGB crop) feed the
+    hmr image model, frames without a crop count as unobserved."""
     inputs = []
     for k in range(track.n_frames):
-        if not obs.found[k]:
+        if not obs.found[k] or (crops is not None and k not in crops):
             inputs.append(None)
             continue
         sl = slice(k, k + 1)
-        inputs.append(lift_input(obs.kp[sl], obs.kp_cov[sl] + 1e-3 * np.eye(2), obs.conf[sl], obs.bbox[sl], track.intrinsics))
+        x = lift_input(obs.kp[sl], obs.kp_cov[sl] + 1e-3 * np.eye(2), obs.conf[sl], obs.bbox[sl], track.intrinsics)
+        if crops is not None:
+            x.image = torch.as_tensor(crops[k]).permute(2, 0, 1)[None].float() / 255.0
+        inputs.append(x)
     t0 = time.perf_counter()
     g, observed = causal_filter(model, inputs, track.T_WC)
     dt = (time.perf_counter() - t0) / max(track.n_frames, 1)
     return PersonPrediction(g, observed.numpy(), dt)
 
 
-def predict_baseline(track: PersonTrack, obs: TrackObservations, height: float = 1.7) -> PersonPrediction:
+def predict_baseline(track: PersonTrack, obs: TrackObservations, height: float = 1.7, max_age: int = 45) -> PersonPrediction:
     """The mean body at the detected box: mean shape, rest posture, upright and facing the
     camera, the pelvis on the box centre's ray at the depth where a ``height`` m person fills
-    the box height; held through frames without a detection."""
+    the box height; held through up to ``max_age`` frames without a detection (as long as a
+    GloPro track would live)."""
     N = track.n_frames
     K = track.K.float()
     base = raw_to_state(mean_raw()[None], torch.zeros(1))  # in V: upright, facing the camera
-    rows, last = [], None
+    rows, last, misses = [], None, 0
     for k in range(N):
+        misses = 0 if obs.found[k] else misses + 1
+        if misses > max_age:
+            last = None
         if obs.found[k]:
             b = torch.as_tensor(obs.bbox[k], dtype=torch.float32)
             h = float(b[3] - b[1])
@@ -151,15 +160,30 @@ def evaluate_split(
         if w is not None:
             models[name] = load_checkpoint(w)[0].eval()
     rows = []
+    hmr_sizes = {m.cfg.image.crop_size for m in models.values() if m.cfg.image.kind == "hmr"}
     tracemalloc.start()
     for f in files:
+        crops_by_size = {}
+        for size in hmr_sizes:  # the hmr model reads RGB crops: every observed frame's, cached
+            from ..train.observations import build_crops, crops_path
+
+            path = crops_path(root, f.stem, size)
+            if not path.is_file():
+                build_crops(f, size, every=1, source=observations)
+            z = np.load(path)
+            crops_by_size[size] = {(int(p), int(k)): z["crops"][r] for r, (p, k) in enumerate(zip(z["person"], z["frame"]))}
         for track in load_tracks(f, body):
             obs = load_observations(root, track, observations)
             for name in variants:
                 if progress:
                     progress(f"{track.name} #{track.person} {name}")
                 if name in models:
-                    pred = predict_person(models[name], track, obs)
+                    m = models[name]
+                    crops = None
+                    if m.cfg.image.kind == "hmr":
+                        allc = crops_by_size[m.cfg.image.crop_size]
+                        crops = {k: c for (p, k), c in allc.items() if p == track.person}
+                    pred = predict_person(m, track, obs, crops)
                     calibrated = models[name].cfg.variant != "no-cov"
                 else:
                     pred = predict_baseline(track, obs)

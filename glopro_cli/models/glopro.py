@@ -123,19 +123,25 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
 
 
 @torch.inference_mode()
-def causal_filter(model: GloPro, obs: list[ImageInput | None], T_WC: torch.Tensor) -> tuple[BodyGaussian, torch.Tensor]:
+def causal_filter(
+    model: GloPro, obs: list[ImageInput | None], T_WC: torch.Tensor, max_age: int = 45
+) -> tuple[BodyGaussian, torch.Tensor]:
     """Run GloPro causally over one person's frames with known association: ``obs[k]`` its
-    observation at frame k (batch 1) or None, T_WC (N,4,4). Frames before the first observation
-    have no estimate. Returns the posteriors (N rows; NaN before the first observation) and
-    which frames were observed (N,)."""
+    observation at frame k (batch 1) or None, T_WC (N,4,4). As in the tracker, a person unseen
+    for more than ``max_age`` frames is lost (no estimate) until seen again, which restarts the
+    recursion from the image prior. Returns the posteriors (N rows; NaN where there is no
+    estimate) and which frames were observed (N,)."""
     M = model.cfg.motion.history
     hist: list[BodyGaussian] = []
     Ts: list[torch.Tensor] = []
     out: list[BodyGaussian | None] = []
     misses = 0
     for k, o in enumerate(obs):
+        if o is None and misses >= max_age:
+            hist, Ts = [], []  # lost: the next detection starts afresh
         if not hist and o is None:
             out.append(None)
+            misses += 1
             continue
         T_k = T_WC[k : k + 1].float()
         post, _, _ = model.step(o, hist, torch.stack(Ts, 1) if hist else None, T_k)
