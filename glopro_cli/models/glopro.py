@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,7 +69,23 @@ class GloPro(nn.Module):
         ``obs`` None: no detection (motion prior only); empty history: image prior only."""
         xi_I = self.image_model(obs) if obs is not None else None
         xi_M = self.motion_model(history, T_WC_hist, T_WC_k) if history else None
+        if xi_I is None and xi_M is not None:
+            return motion_only(xi_M, history[-1], T_WC_hist[:, -1], T_WC_k), xi_I, xi_M
         return self.fusion(xi_I, xi_M), xi_I, xi_M
+
+
+PREDICTION_GROWTH = 0.02  # the least relative variance growth of a prediction step
+
+
+def motion_only(xi_M: BodyGaussian, prev: BodyGaussian, T_WC_prev: torch.Tensor, T_WC_k: torch.Tensor) -> BodyGaussian:
+    """The posterior of a frame without a detection: the motion prior, whose variance cannot
+    fall below the previous posterior's (moved into the current camera) grown by 2 % — a
+    prediction without a measurement never gains certainty (as a Kalman prediction step)."""
+    from ..geometry import se3
+
+    prev_k = prev.transformed(se3.inverse(T_WC_k) @ T_WC_prev)
+    floor = prev_k.logvar + math.log1p(PREDICTION_GROWTH)
+    return BodyGaussian(xi_M.mean, torch.maximum(xi_M.logvar, floor))
 
 
 REACQUIRE_GAP = 2  # frames without a detection after which a new detection restarts the history
@@ -85,17 +102,29 @@ def push_history(
     return (hist + [post])[-M:], (Ts + [T_k])[-M:]
 
 
-def save_checkpoint(path: str | Path, model: GloPro, extra: dict | None = None, half: bool = False) -> None:
+def save_checkpoint(
+    path: str | Path, model: GloPro, extra: dict | None = None, half: bool = False, share_from: str | Path | None = None
+) -> None:
     """State dict + the resolved config as JSON (loadable with ``weights_only=True``);
-    ``half`` stores floating-point tensors as fp16 (shipped weights; loading makes them fp32)."""
+    ``half`` stores floating-point tensors as fp16 (shipped weights; loading makes them fp32).
+    ``share_from``: a checkpoint in the same folder whose motion model and fusion this one uses
+    (they act on Gaussians, so both image models share them); they are then not stored here,
+    only that file's name and sha256."""
     from ..io.atomic import atomic_path
+    from ..paths import sha256_of
 
     sd = model.state_dict()
+    shared = None
+    if share_from is not None:
+        share_from = Path(share_from)
+        shared = {"file": share_from.name, "sha256": sha256_of(share_from), "prefixes": list(SHARED_PARTS)}
+        sd = {k: v for k, v in sd.items() if not k.startswith(SHARED_PARTS)}
     if half:
         sd = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
     blob = {
         "format": CHECKPOINT_FORMAT,
         "config": json.dumps(model.cfg.to_dict()),
+        "shared": json.dumps(shared),
         "state_dict": sd,
         "extra": json.dumps(extra or {}),
     }
@@ -103,17 +132,29 @@ def save_checkpoint(path: str | Path, model: GloPro, extra: dict | None = None, 
         torch.save(blob, tmp)
 
 
+SHARED_PARTS = ("motion_model.", "fusion.")
+
+
 def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]:
+    from ..paths import sha256_of
+
     path = Path(path)
     if not path.is_file():
         raise GloProError("checkpoint not found", path)
     try:
         blob = torch.load(path, map_location=map_location, weights_only=True)
-        if blob.get("format") != CHECKPOINT_FORMAT:
+        if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
             raise ValueError("not a GloPro checkpoint")
         cfg = GloProConfig.from_dict(json.loads(blob["config"]))
         model = GloPro(cfg)
         sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+        shared = json.loads(blob.get("shared", "null") or "null")
+        if shared:
+            src = path.parent / shared["file"]
+            if not src.is_file() or sha256_of(src) != shared["sha256"]:
+                raise ValueError(f"needs {shared['file']} (sha256 {shared['sha256'][:12]}…) beside it for its motion model and fusion")
+            other = torch.load(src, map_location=map_location, weights_only=True)["state_dict"]
+            sd.update({k: v.float() if v.is_floating_point() else v for k, v in other.items() if k.startswith(SHARED_PARTS)})
         model.load_state_dict(sd)
     except GloProError:
         raise

@@ -22,7 +22,7 @@ from ..body.model import BodyModel
 from ..body.state import ErrSlices
 from ..geometry.camera import Intrinsics, project
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import REACQUIRE_GAP, GloPro, push_history
+from ..models.glopro import REACQUIRE_GAP, GloPro, motion_only, push_history
 from ..models.inputs import lift_input
 from ..train.losses import JOINT_IDS, LANDMARK_IDS
 
@@ -195,7 +195,7 @@ class Tracker:
         for r, t in enumerate(live):
             if r in matched_t:
                 continue
-            post = xi_M.map(lambda a: a[r : r + 1])
+            post = motion_only(xi_M.map(lambda a: a[r : r + 1]), t.history[-1], t.T_hist[-1][None], T_k[None])
             _, box = self._predicted_2d(post)
             out += self._record(t, FrameResult(frame, False, box[0], np.zeros((33, 3)), post, T_np), T_k, hit=False)
         for c in range(len(usable)):

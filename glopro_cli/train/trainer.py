@@ -22,7 +22,7 @@ from ..body.model import BodyModel, load_body_model
 from ..body.state import BodyState, ErrSlices
 from ..errors import GloProError
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import REACQUIRE_GAP, GloPro, GloProConfig, load_checkpoint, save_checkpoint
+from ..models.glopro import REACQUIRE_GAP, GloPro, GloProConfig, load_checkpoint, motion_only, save_checkpoint
 from .data import PersonTrack, load_tracks, sequence_files
 from .losses import LossWeights, beta_prior, nll, reprojection_terms
 from .observations import Observations, load_observations
@@ -201,8 +201,9 @@ def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainC
         if xi_M is None:
             post = xi_I
         else:
-            fused = model.fusion(xi_I, xi_M) if xi_I is not None else xi_M
-            post = _select(seen, fused, xi_M)
+            unseen = motion_only(xi_M, hist[-1], Ts[-1], T_k)
+            fused = model.fusion(xi_I, xi_M) if xi_I is not None else unseen
+            post = _select(seen, fused, unseen)
         loss = loss + nll(post, gt, deterministic=det).mean()
         # as push_history at inference: a row seen again after a gap restarts its history
         reacquired = seen & (misses >= REACQUIRE_GAP)
