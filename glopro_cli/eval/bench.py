@@ -8,7 +8,6 @@ import resource
 import statistics
 import tempfile
 import time
-import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -47,14 +46,48 @@ def _gt_clip(body, frames: int, persons: int, seed: int = 0):
     return plan.K, plan.T_WC, [src(k) for k in range(frames)]
 
 
-def _tracker_seconds(model, body, K, T_WC, dets) -> float:
+def _tracker_seconds(model, body, K, T_WC, dets, block: int = 100) -> tuple[float, list[float]]:
+    """Total seconds of the tracker over the clip and the seconds of each ``block`` frames."""
     from ..tracking.tracker import Tracker
 
     tr = Tracker(model, body, K)
-    t0 = time.perf_counter()
+    blocks = []
+    t0 = tb = time.perf_counter()
     for k, d in enumerate(dets):
         tr.step(k, d, T_WC[k])
-    return time.perf_counter() - t0
+        if (k + 1) % block == 0:
+            now = time.perf_counter()
+            blocks.append(now - tb)
+            tb = now
+    return time.perf_counter() - t0, blocks
+
+
+_MEMORY_PROBE = """
+import resource, sys, torch
+torch.set_num_threads(1)
+from glopro_cli.body.model import load_body_model
+from glopro_cli.body.propagation import monte_carlo, propagate_vertices
+from glopro_cli.body.state import BodyState
+body = load_body_model()
+s = BodyState.neutral(1, depth=3.0)
+var = torch.full((1, 85), 1e-3)
+propagate_vertices(body, s, var)  # warm-up: libraries and caches loaded before the baseline
+base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+if sys.argv[1] == "linear":
+    propagate_vertices(body, s, var)
+else:
+    monte_carlo(body, s, var, int(sys.argv[2]), what="mesh", chunk=256)
+print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)
+"""
+
+
+def _extra_peak_mb(kind: str, samples: int) -> float:
+    """Peak RSS growth (MB) of one full-mesh propagation, linear or by sampling, in a fresh process."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, kind, str(samples)], capture_output=True, text=True)
+    return float(r.stdout.strip()) if r.returncode == 0 else float("nan")
 
 
 def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, samples: int = 4096, log=lambda m: None) -> dict:
@@ -113,16 +146,12 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
 
         # -- the ProHMR-style alternative: 4096 samples of the same Gaussian, each skinned ---------
         log(f"sampling baseline ({samples} samples)")
-        tracemalloc.start()
         t0 = time.perf_counter()
         mc_mean, mc_cov = monte_carlo(body, g.mean, g.var, samples, what="mesh", chunk=256)
         out["sampling_mesh_ms"] = 1000 * (time.perf_counter() - t0)
-        out["sampling_peak_MB"] = tracemalloc.get_traced_memory()[1] / 1e6
-        tracemalloc.stop()
-        tracemalloc.start()
         _, lin_cov = propagate_vertices(body, g.mean, g.var)
-        out["linear_peak_MB"] = tracemalloc.get_traced_memory()[1] / 1e6
-        tracemalloc.stop()
+        out["sampling_extra_peak_MB"] = _extra_peak_mb("sampling", samples)
+        out["linear_extra_peak_MB"] = _extra_peak_mb("linear", samples)
         tr_lin = torch.diagonal(lin_cov[0], dim1=-2, dim2=-1).sum(-1)
         tr_mc = torch.diagonal(mc_cov, dim1=-2, dim2=-1).sum(-1)
         rel = ((tr_mc - tr_lin).abs() / tr_lin).numpy()
@@ -135,14 +164,13 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     from ..tracking.run import rows_to_fields
     from ..tracking.tracker import FrameResult
 
-    row = FrameResult(0, True, d.bbox, d.keypoints, g, T_WC[0])
     ts = np.arange(200) / 30.0
+    rows = [FrameResult(k, True, d.bbox, d.keypoints, g, T_WC[0]) for k in range(100)]
     with tempfile.TemporaryDirectory() as tmp:
         w = TracksWriter(Path(tmp) / "b.h5", {"bench": True})
         t0 = time.perf_counter()
-        for k in range(100):
-            row.frame = k
-            w.add_rows(0, rows_to_fields(body, [row], ts))
+        w.add_rows(0, rows_to_fields(body, rows, ts))  # as `track` does: one batch per flush
+        w.checkpoint(100, {"bench": torch.zeros(1)})
         out["hdf5_write_ms_per_row"] = 1000 * (time.perf_counter() - t0) / 100
         w.finish(100)
 
@@ -150,14 +178,15 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     log("scaling")
     for P in (1, 2, 4):
         K, T_WC, dets = _gt_clip(body, 100, P, seed=P)
-        s = _tracker_seconds(model, body, K, T_WC, dets)
+        s, _ = _tracker_seconds(model, body, K, T_WC, dets)
         out[f"tracker_ms_per_frame_{P}p"] = 1000 * s / 100
+    # 1,000 frames in one run: linear cost means the total is 10x the first 100 frames' time
     K, T_WC, dets = _gt_clip(body, 1000, 2, seed=7)
-    s100 = _tracker_seconds(model, body, K, T_WC[:100], dets[:100])
-    s1000 = _tracker_seconds(model, body, K, T_WC, dets)
-    out["tracker_seconds_100_frames"] = s100
+    s1000, blocks = _tracker_seconds(model, body, K, T_WC, dets)
+    out["tracker_seconds_first_100_frames"] = blocks[0]
     out["tracker_seconds_1000_frames"] = s1000
-    out["ratio_1000_to_100_frames"] = s1000 / s100
+    out["tracker_seconds_per_100_block"] = [round(b, 3) for b in blocks]
+    out["ratio_1000_to_100_frames"] = s1000 / blocks[0]
 
     # -- end to end on the video ---------------------------------------------------------------------
     log("end to end")

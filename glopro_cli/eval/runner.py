@@ -170,8 +170,9 @@ def evaluate_split(
             path = crops_path(root, f.stem, size)
             if not path.is_file():
                 build_crops(f, size, every=1, source=observations)
-            z = np.load(path)
-            crops_by_size[size] = {(int(p), int(k)): z["crops"][r] for r, (p, k) in enumerate(zip(z["person"], z["frame"]))}
+            with np.load(path) as z:  # read each array once (an NpzFile decompresses per access)
+                arr, person, frame = z["crops"], z["person"], z["frame"]
+            crops_by_size[size] = {(int(p), int(k)): arr[r] for r, (p, k) in enumerate(zip(person, frame))}
         for track in load_tracks(f, body):
             obs = load_observations(root, track, observations)
             for name in variants:
