@@ -25,10 +25,9 @@ def main() -> None:
     hmr_path = args.runs / "image_hmr.pt"
     if hmr_path.is_file():
         hmr, _ = load_checkpoint(hmr_path)
-        full, _ = load_checkpoint(args.runs / "fusion_full.pt")
-        hmr.motion_model.load_state_dict(full.motion_model.state_dict())
-        hmr.fusion.load_state_dict(full.fusion.state_dict())
-        save_checkpoint(args.out / "glopro_hmr.pt", hmr, {"stage": "image+fusion(full)"}, half=True)
+        # the motion model and fusion act on Gaussians: the hmr checkpoint uses the lift's
+        save_checkpoint(args.out / "glopro_hmr.pt", hmr, {"stage": "image (hmr); motion model and fusion of glopro_lift.pt"},
+                        half=True, share_from=args.out / "glopro_lift.pt")  # fmt: skip
         print("glopro_hmr.pt", (args.out / "glopro_hmr.pt").stat().st_size)
 
 

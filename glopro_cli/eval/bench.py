@@ -66,12 +66,13 @@ _MEMORY_PROBE = """
 import resource, sys, torch
 torch.set_num_threads(1)
 from glopro_cli.body.model import load_body_model
+from glopro_cli.body.lbs import skin
 from glopro_cli.body.propagation import monte_carlo, propagate_vertices
 from glopro_cli.body.state import BodyState
 body = load_body_model()
 s = BodyState.neutral(1, depth=3.0)
 var = torch.full((1, 85), 1e-3)
-propagate_vertices(body, s, var)  # warm-up: libraries and caches loaded before the baseline
+skin(body, s)  # warm-up: libraries and the model's tensors loaded before the baseline
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 if sys.argv[1] == "linear":
     propagate_vertices(body, s, var)
