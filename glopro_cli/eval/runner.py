@@ -4,7 +4,6 @@ causal model and the GT to the metric functions. No metric is computed here."""
 from __future__ import annotations
 
 import time
-import tracemalloc
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -161,7 +160,6 @@ def evaluate_split(
             models[name] = load_checkpoint(w)[0].eval()
     rows = []
     hmr_sizes = {m.cfg.image.crop_size for m in models.values() if m.cfg.image.kind == "hmr"}
-    tracemalloc.start()
     for f in files:
         crops_by_size = {}
         for size in hmr_sizes:  # the hmr model reads RGB crops: every observed frame's, cached
@@ -192,10 +190,11 @@ def evaluate_split(
                 r = evaluate_person(body, track, pred, calibrated)
                 if r:
                     rows.append({"sequence": track.name, "person": track.person, "variant": name, **r})
-    rows_peak = tracemalloc.get_traced_memory()[1]
-    tracemalloc.stop()
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     for r in rows:
-        r["peak_python_MB"] = rows_peak / 1e6
+        r["peak_rss_MB"] = peak  # of the whole evaluation process
     return rows
 
 
