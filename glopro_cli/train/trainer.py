@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import os
 import json
 import math
 import time
@@ -229,11 +230,42 @@ def _select(mask: torch.Tensor, a: BodyGaussian, b: BodyGaussian) -> BodyGaussia
     )
 
 
+def _distributed() -> tuple[int, int]:
+    """(rank, world size) under ``torchrun`` (which sets WORLD_SIZE, RANK, MASTER_ADDR...);
+    (0, 1) in a plain single process."""
+    import os
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world
+
+
+def _average_gradients(params: list[torch.nn.Parameter], world: int) -> None:
+    """Data parallelism across the torchrun processes: every rank draws its own batch, and the
+    gradients are averaged before each step (what DistributedDataParallel does; done explicitly
+    because a stage calls the sub-models directly rather than one module's forward)."""
+    import torch.distributed as dist
+
+    for p in params:
+        if p.grad is not None:
+            dist.all_reduce(p.grad, op=dist.ReduceOp.SUM)
+            p.grad /= world
+
+
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
-    """Run one stage; returns the checkpoint path."""
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
-    gen = torch.Generator().manual_seed(cfg.seed)
+    """Run one stage; returns the checkpoint path. Under ``torchrun --nproc_per_node N`` the
+    processes share the work (per-rank data, averaged gradients); rank 0 writes the outputs."""
+    rank, world = _distributed()
+    if rank != 0:
+        log = lambda m: None  # noqa: E731
+    torch.manual_seed(cfg.seed)  # the same initial weights on every rank
+    rng = np.random.default_rng([cfg.seed, rank])
+    gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     body = load_body_model()
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -278,7 +310,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     length = (cfg.model.motion.history + cfg.rollout) if cfg.stage == "motion" else cfg.window
     windows = _Windows(tracks, 1 if cfg.stage == "image" else length, rng)
 
-    log_path = out.with_suffix(".csv")
+    log_path = out.with_suffix(".csv") if rank == 0 else Path(os.devnull)
     new_log = not (cfg.resume and log_path.is_file())
     with open(log_path, "a" if not new_log else "w", newline="") as fh:
         writer = csv.writer(fh)
@@ -301,6 +333,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                     raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
                 opt.zero_grad()
                 loss.backward()
+                if world > 1:
+                    _average_gradients(params, world)
                 torch.nn.utils.clip_grad_norm_(params, 5.0)
                 opt.step()
                 running.append(loss.item())
@@ -308,8 +342,10 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
             writer.writerow([epoch + 1, (epoch + 1) * cfg.steps_per_epoch, f"{mean:.5f}", f"{time.time() - t0:.1f}", cfg.stage])
             fh.flush()
             log(f"epoch {epoch + 1}/{cfg.epochs} {cfg.stage} loss {mean:.4f} ({time.time() - t0:.0f} s)")
-            save_checkpoint(out, model, {"epoch": epoch + 1, "train_config": cfg.to_dict(), "stage": cfg.stage})
-            torch.save(opt.state_dict(), out.with_suffix(".optim.pt"))
+            if rank == 0:
+                extra = {"epoch": epoch + 1, "train_config": cfg.to_dict(), "stage": cfg.stage, "world_size": world}
+                save_checkpoint(out, model, extra)
+                torch.save(opt.state_dict(), out.with_suffix(".optim.pt"))
     return out
 
 
