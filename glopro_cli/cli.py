@@ -555,7 +555,7 @@ def main() -> None:
         if _DEBUG["on"]:
             raise
         err.print(f"[red]error:[/red] {e}", highlight=False, soft_wrap=True)
-        sys.exit(2)
+        sys.exit(e.exit_code)
 
 
 if __name__ == "__main__":

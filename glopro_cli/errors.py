@@ -11,6 +11,8 @@ class GloProError(Exception):
     The CLI prints it as one line and exits with code 2 (no traceback unless --debug).
     """
 
+    exit_code = 2
+
     def __init__(self, message: str, path: str | Path | None = None, where: str | None = None):
         self.path = None if path is None else str(path)
         self.where = where
@@ -18,3 +20,9 @@ class GloProError(Exception):
         if self.path is not None:
             prefix = self.path + (f":{where}" if where else "") + ": "
         super().__init__(prefix + message)
+
+
+class GloProInterrupted(GloProError):
+    """A run stopped by SIGINT/SIGTERM after saving a resumable partial result (exit code 130)."""
+
+    exit_code = 130

@@ -21,7 +21,7 @@ import torch
 from ..body.model import BodyModel, load_body_model, sha256_of
 from ..body.propagation import propagate_joints
 from ..body.state import ErrSlices, split_err
-from ..errors import GloProError
+from ..errors import GloProError, GloProInterrupted
 from ..geometry.rotations import quat_product, rotmat_to_quat
 from ..io import video as video_io
 from ..io.hdf5_tracks import TracksWriter, partial_path
@@ -234,7 +234,7 @@ def run_track(
                 if intr.hit:
                     flush(k + 1)
                     writer.close()
-                    raise GloProError(
+                    raise GloProInterrupted(
                         f"interrupted ({intr.hit}) after frame {k}; the partial result is in "
                         f"{partial_path(out).name}: continue with --resume", out
                     )
