@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GloProError
+from ..io.files import read_text
 from ..io.atomic import atomic_path
 from .detection import Detection
 
@@ -114,10 +115,7 @@ def _person(p, path: Path, where: str) -> Detection:
 def read_detections(path: str | Path) -> tuple[dict, dict[int, list[Detection]]]:
     """Read and validate a detections JSON -> (header {video, width, height}, {frame: detections})."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise GloProError(f"cannot read detections: {e.strerror}", path) from None
+    text = read_text(path, "a detections JSON")
     try:
         doc = json.loads(text, parse_constant=lambda c: math.nan)
     except json.JSONDecodeError as e:

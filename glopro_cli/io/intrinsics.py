@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GloProError
+from .files import read_text
 from ..geometry.camera import Intrinsics
 from .atomic import atomic_path
 
@@ -17,12 +18,7 @@ from .atomic import atomic_path
 def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None) -> Intrinsics:
     """Read and validate intrinsics; ``image_size`` (W, H) of the video, when known, must match."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise GloProError(f"cannot read intrinsics: {e.strerror}", path) from None
-    except UnicodeDecodeError:
-        raise GloProError("not a text file (expected intrinsics JSON or a 3x3 matrix)", path) from None
+    text = read_text(path, "intrinsics JSON or a 3x3 matrix")
     if text.lstrip().startswith("{"):
         try:
             obj = json.loads(text)

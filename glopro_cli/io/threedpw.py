@@ -23,6 +23,7 @@ import numpy as np
 
 from ..body.restricted_pickle import load_restricted
 from ..errors import GloProError
+from .files import read_bytes
 from .atomic import atomic_path
 
 REQUIRED_KEYS = (
@@ -142,10 +143,7 @@ def _person_array(obj: dict, key: str, path: Path, shape_tail: tuple | None, n_f
 def read_3dpw(path: str | Path) -> Sequence3DPW:
     """Read a 3DPW(-format) sequence pickle through the restricted unpickler."""
     path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise GloProError(f"cannot read sequence: {e.strerror}", path) from None
+    data = read_bytes(path, "a 3DPW sequence")
     try:
         obj = load_restricted(data)
     except Exception as e:

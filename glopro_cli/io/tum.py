@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GloProError
+from .files import read_text
 from .atomic import atomic_path
 
 UNIT_TOL = 1e-3
@@ -55,12 +56,7 @@ def read_tum(path: str | Path) -> Trajectory:
     from scipy.spatial.transform import Rotation
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise GloProError(f"cannot read trajectory: {e.strerror}", path) from None
-    except UnicodeDecodeError:
-        raise GloProError("not a text file (expected a TUM trajectory)", path) from None
+    text = read_text(path, "a TUM trajectory")
     ts, poses = [], []
     for lineno, line in enumerate(text.splitlines(), 1):
         s = line.strip()
