@@ -442,7 +442,7 @@ def eval_cmd(
     image_model: str = typer.Option("lift", "--image-model", help="lift | hmr."),
     variant: str = typer.Option("all", "--variant", help="full | no-world | no-cov | all (with the box baseline)."),
     weights_dir_: Optional[Path] = typer.Option(None, "--weights-dir", help="Folder with glopro_<model>[_<variant>].pt."),
-    smpl_dir: Optional[Path] = typer.Option(None, "--smpl-dir", help="Folder with SMPL_{NEUTRAL,MALE,FEMALE}.pkl (real 3DPW)."),
+    smpl_dir: Optional[Path] = typer.Option(None, "--smpl-dir", help="Folder with SMPL_{MALE,FEMALE,NEUTRAL}.pkl: real 3DPW's GT meshes by gender."),
     tracks: Optional[Path] = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
     gt: Optional[Path] = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
@@ -454,7 +454,8 @@ def eval_cmd(
     from .eval.report import write_reports
     from .eval.runner import evaluate_split, evaluate_tracks_file, evaluate_with_tracker
 
-    body = load_body_model(_smpl_model(smpl_dir) if dataset == "3dpw" and smpl_dir else None)
+    body = load_body_model()  # predictions: the body model the networks were trained with
+    gt_bodies = _gendered_models(smpl_dir) if smpl_dir else None
     if tracks is not None:
         if gt is None:
             raise typer.BadParameter("--tracks needs --gt sequence.pkl", param_hint="--gt")
@@ -473,7 +474,7 @@ def eval_cmd(
                 rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
             else:
                 _ensure_observations(root, split)
-                rows = evaluate_split(root, split, body, variants, "landmarks", progress=step)
+                rows = evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)
     if not rows:
         raise GloProError("nothing was evaluated (no person with enough frames)")
     summary = write_reports(rows, out)
@@ -481,11 +482,20 @@ def eval_cmd(
     typer.echo(json.dumps({"report": str(out), "rows": len(rows)}))
 
 
-def _smpl_model(smpl_dir: Path) -> Path:
-    p = smpl_dir / "SMPL_NEUTRAL.pkl"
-    if not p.is_file():
-        raise GloProError("expected SMPL_NEUTRAL.pkl in --smpl-dir", smpl_dir)
-    return p
+def _gendered_models(smpl_dir: Path) -> dict:
+    """The GT body models of real 3DPW by gender: SMPL_{MALE,FEMALE,NEUTRAL}.pkl (or .npz)."""
+    from .body.model import load_body_model
+
+    out = {}
+    for g, name in (("m", "MALE"), ("f", "FEMALE"), ("n", "NEUTRAL")):
+        for ext in (".pkl", ".npz"):
+            p = smpl_dir / f"SMPL_{name}{ext}"
+            if p.is_file():
+                out[g] = load_body_model(p)
+                break
+    if not out:
+        raise GloProError("expected SMPL_MALE / SMPL_FEMALE / SMPL_NEUTRAL (.pkl or .npz) in --smpl-dir", smpl_dir)
+    return out
 
 
 def _eval_variants(image_model: str, variant: str, wdir: Optional[Path]) -> dict:

@@ -92,8 +92,13 @@ def _world_points(body: BodyModel, state: BodyState, T_WC: torch.Tensor) -> tupl
     return j.numpy().astype(np.float64), v.numpy().astype(np.float64)
 
 
-def evaluate_person(body: BodyModel, track: PersonTrack, pred: PersonPrediction, calibrated: bool) -> dict:
-    """All metrics for one person of one sequence (frames with an estimate and a valid camera)."""
+def evaluate_person(
+    body: BodyModel, track: PersonTrack, pred: PersonPrediction, calibrated: bool, gt_body: BodyModel | None = None
+) -> dict:
+    """All metrics for one person of one sequence (frames with an estimate and a valid camera).
+    Predictions are skinned with ``body``, the GT with ``gt_body`` (real 3DPW: the person's
+    gendered SMPL model; default: ``body``)."""
+    gt_body = gt_body or body
     valid = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1) & track.valid.numpy().astype(bool)
     idx = np.nonzero(valid)[0]
     if len(idx) < 3:
@@ -103,7 +108,7 @@ def evaluate_person(body: BodyModel, track: PersonTrack, pred: PersonPrediction,
     gt = track.gt_C.map(sel)
     T = track.T_WC[idx]
     pj, pv = _world_points(body, g.mean, T)
-    gj, gv = _world_points(body, gt, T)
+    gj, gv = _world_points(gt_body, gt, T)
     out = {
         "frames": int(len(idx)),
         "observed_frames": int(pred.observed[idx].sum()),
@@ -129,7 +134,7 @@ def evaluate_person(body: BodyModel, track: PersonTrack, pred: PersonPrediction,
         with torch.inference_mode():
             chain = pose_chain(body, g.mean.map(lambda a: a.float()))
             mean, cov = propagate_points(body, chain, joints45_points(body, chain), g.var.float())
-            gt45 = joints45(body, pose_chain(body, gt.map(lambda a: a.float())))
+            gt45 = joints45(gt_body, pose_chain(gt_body, gt.map(lambda a: a.float())))
         err = gt45.double().numpy() - mean.double().numpy()
         chi2 = M.chi2_values(err, cov.double().numpy() + 1e-10 * np.eye(3))
         cov_levels = M.chi2_coverage(chi2)
@@ -149,8 +154,10 @@ def evaluate_split(
     variants: dict[str, Path | None],
     observations: str = "landmarks",
     progress: Callable[[str], None] | None = None,
+    gt_bodies: dict[str, BodyModel] | None = None,
 ) -> list[dict]:
-    """One row per sequence × person × variant (``None`` weights = the box baseline)."""
+    """One row per sequence × person × variant (``None`` weights = the box baseline);
+    ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT."""
     files = sequence_files(root, split)
     if not files:
         raise GloProError(f"no sequences under {root}/sequenceFiles/{split}")
@@ -171,7 +178,7 @@ def evaluate_split(
             with np.load(path) as z:  # read each array once (an NpzFile decompresses per access)
                 arr, person, frame = z["crops"], z["person"], z["frame"]
             crops_by_size[size] = {(int(p), int(k)): arr[r] for r, (p, k) in enumerate(zip(person, frame))}
-        for track in load_tracks(f, body):
+        for track in load_tracks(f, body, gt_bodies):
             obs = load_observations(root, track, observations)
             for name in variants:
                 if progress:
@@ -187,7 +194,7 @@ def evaluate_split(
                 else:
                     pred = predict_baseline(track, obs)
                     calibrated = False
-                r = evaluate_person(body, track, pred, calibrated)
+                r = evaluate_person(body, track, pred, calibrated, (gt_bodies or {}).get(track.gender))
                 if r:
                     rows.append({"sequence": track.name, "person": track.person, "variant": name, **r})
     import resource

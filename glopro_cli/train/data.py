@@ -32,6 +32,7 @@ class PersonTrack:
     valid: torch.Tensor
     poses2d: np.ndarray
     intrinsics: Intrinsics
+    gender: str = "n"
 
 
     @property
@@ -64,7 +65,9 @@ def to_camera(state_W: BodyState, T_CW: torch.Tensor) -> BodyState:
     ).normalized()
 
 
-def load_tracks(seq_path: str | Path, body: BodyModel) -> list[PersonTrack]:
+def load_tracks(seq_path: str | Path, body: BodyModel, bodies_by_gender: dict[str, BodyModel] | None = None) -> list[PersonTrack]:
+    """Every person of a sequence; the GT states use the body model of the person's gender
+    from ``bodies_by_gender`` ('m', 'f', 'n': real 3DPW's gendered SMPL files) where given."""
     seq = read_3dpw(seq_path)
     T_CW = torch.as_tensor(seq.cam_poses, dtype=torch.float64)
     T_WC = torch.linalg.inv(T_CW)
@@ -72,10 +75,12 @@ def load_tracks(seq_path: str | Path, body: BodyModel) -> list[PersonTrack]:
     intr = sequence_intrinsics(seq)
     out = []
     for i in range(seq.n_persons):
+        g = seq.genders[i][:1].lower() if seq.genders[i] else "n"
+        gt_body = (bodies_by_gender or {}).get(g, body)
         out.append(
             PersonTrack(
-                name=seq.name, person=i, gt_C=to_camera(world_states(seq, body, i), T_CW), T_WC=T_WC, K=K,
-                valid=torch.as_tensor(seq.campose_valid[i]), poses2d=seq.poses2d[i], intrinsics=intr,
+                name=seq.name, person=i, gt_C=to_camera(world_states(seq, gt_body, i), T_CW), T_WC=T_WC, K=K,
+                valid=torch.as_tensor(seq.campose_valid[i]), poses2d=seq.poses2d[i], intrinsics=intr, gender=g,
             )  # fmt: skip
         )
     return out

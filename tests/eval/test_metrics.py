@@ -85,3 +85,29 @@ def test_jitter_and_foot_sliding_are_zero_for_still_points():
 
 def test_gaussian_nll_of_a_standard_normal_point():
     assert np.isclose(M.gaussian_nll(np.zeros((1, 2)), np.ones((1, 2))), np.log(2 * np.pi))
+
+
+def test_eval_uses_the_gendered_gt_model(tmp_path, clip):
+    """With --smpl-dir, each person's GT comes from the body model of its 3DPW gender."""
+    import shutil
+    from pathlib import Path
+
+    from glopro_cli.body.model import load_body_model
+    from glopro_cli.eval.runner import evaluate_split
+    from glopro_cli.paths import weights_dir
+    from glopro_cli.train.observations import build_observations
+
+    root = tmp_path / "ds"
+    (root / "sequenceFiles/test").mkdir(parents=True)
+    shutil.copy(clip / "sequenceFiles/test/synth_000.pkl", root / "sequenceFiles/test")
+    build_observations(root / "sequenceFiles/test/synth_000.pkl", "gt")
+    body = load_body_model()
+    variants = {"box-baseline": None}
+    plain = evaluate_split(root, "test", body, variants, "gt")
+    # a "neutral" GT model whose template is shifted 5 cm: every GT joint moves by 5 cm
+    a = dict(np.load(weights_dir() / "open_body_model.npz"))
+    a["v_template"] = a["v_template"] + np.array([0.05, 0.0, 0.0], np.float32)
+    np.savez(tmp_path / "SMPL_NEUTRAL.npz", **a)
+    shifted = evaluate_split(root, "test", body, variants, "gt", gt_bodies={"n": load_body_model(tmp_path / "SMPL_NEUTRAL.npz")})
+    assert plain[0]["G-MPJPE"] != shifted[0]["G-MPJPE"]
+    assert Path(root).is_dir()
