@@ -400,14 +400,12 @@ def export_ply_cmd(
 def export_npz_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output .npz."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model"),
 ):
     """smplx-ready parameters (axis-angle global_orient/body_pose, betas, transl) per track."""
-    from .body.model import load_body_model
     from .io.exports import export_npz
     from .io.hdf5_tracks import read_tracks
 
-    n = export_npz(read_tracks(tracks_file), load_body_model(body_model), out)
+    n = export_npz(read_tracks(tracks_file), out)
     err.print(f"wrote {n} tracks to {out}")
 
 
@@ -454,6 +452,8 @@ def eval_cmd(
     from .eval.report import write_reports
     from .eval.runner import evaluate_split, evaluate_tracks_file, evaluate_with_tracker
 
+    if dataset not in ("synth", "3dpw"):
+        raise typer.BadParameter("expected synth or 3dpw", param_hint="--dataset")
     body = load_body_model()  # predictions: the body model the networks were trained with
     gt_bodies = _gendered_models(smpl_dir) if smpl_dir else None
     if tracks is not None:

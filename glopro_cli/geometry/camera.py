@@ -48,7 +48,7 @@ class Intrinsics:
         return torch.as_tensor(self.K, dtype=dtype, device=device)
 
 
-def _focal_centre(K: torch.Tensor, p_C: torch.Tensor):
+def _focal_centre(K: torch.Tensor):
     """(f, c), each (..., 2), broadcastable against points (..., N, 2): K is (3,3) or (B,3,3)
     for points (B, N, 3)."""
     f = torch.stack([K[..., 0, 0], K[..., 1, 1]], -1)
@@ -61,14 +61,14 @@ def _focal_centre(K: torch.Tensor, p_C: torch.Tensor):
 def project(p_C: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Pinhole projection of points (..., 3) in camera coordinates -> (..., 2) px; K (3,3), or
     (B,3,3) for points (B,N,3)."""
-    f, c = _focal_centre(K, p_C)
+    f, c = _focal_centre(K)
     return p_C[..., :2] / p_C[..., 2:3] * f + c
 
 
 def project_jacobian(p_C: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """J_π = ∂π/∂p (..., 2, 3) at points (..., 3); K as in :func:`project`."""
     x, y, z = p_C.unbind(-1)
-    f, _ = _focal_centre(K, p_C)
+    f, _ = _focal_centre(K)
     fx, fy = f[..., 0], f[..., 1]
     iz = 1.0 / z
     o = torch.zeros_like(z)

@@ -110,7 +110,7 @@ def export_ply(
     return len(results)
 
 
-def export_npz(data: dict, body: BodyModel, out: Path) -> int:
+def export_npz(data: dict, out: Path) -> int:
     """smplx-ready parameters per track: ``track<id>_{camera,world}_{global_orient, body_pose,
     betas, transl}`` (axis-angle, SMPL's transl) plus ``track<id>_frame_index``."""
     arrays = {}

@@ -71,7 +71,7 @@ def partial_path(path: Path) -> Path:
 class TracksWriter:
     """Appends frames and track rows; ``checkpoint`` flushes; ``finish`` renames into place."""
 
-    def __init__(self, path: str | Path, meta: dict, n_frames_hint: int = 0, resume: bool = False):
+    def __init__(self, path: str | Path, meta: dict, resume: bool = False):
         self.path = Path(path)
         self.tmp = partial_path(self.path)
         if not self.path.parent.is_dir():

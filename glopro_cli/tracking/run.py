@@ -139,7 +139,7 @@ class _Interrupt:
             signal.signal(s, h)
 
 
-def _detection_source(opts: TrackOptions, info):
+def _detection_source(opts: TrackOptions):
     if opts.detections:
         from ..detect.sources import DetectionsJsonSource
 
@@ -176,7 +176,7 @@ def run_track(
     if model.cfg.image.kind != opts.image_model:
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
     tracker = Tracker(model, body, K, TrackerConfig(max_age=opts.max_age, min_hits=opts.min_hits))
-    source = _detection_source(opts, info)
+    source = _detection_source(opts)
     meta = {
         "intrinsics": intrinsics_to_dict(K), "fps": fps, "video": str(video), "video_width": info.width,
         "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,

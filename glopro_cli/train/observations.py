@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..body.model import BodyModel
 from ..body.state import BodyState
 from ..errors import GloProError
 from ..io.atomic import atomic_path
@@ -256,7 +255,7 @@ class Observations:
         )  # fmt: skip
 
     @staticmethod
-    def training_batch(obs_by_track: dict, windows, n: int, body: BodyModel, crops: "CropSet | None" = None, rng=None):
+    def training_batch(obs_by_track: dict, windows, n: int, crops: "CropSet | None" = None, rng=None):
         """(ImageInput, gt BodyState, K, kp, kp_cov, conf, scale) for n frames with a detection;
         with ``crops`` (the hmr stage) the frames are those with a cached crop, which the
         ImageInput then carries as its image."""

@@ -8,7 +8,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import os
-import json
 import math
 import time
 import tomllib
@@ -178,7 +177,7 @@ def image_loss(model: GloPro, body: BodyModel, batch, cfg: TrainConfig) -> tuple
     return total, {"nll": float(l_nll), "kl": float(kl.mean()), "rp": float(rp.mean()), "beta": float(l_b)}
 
 
-def fusion_loss(model: GloPro, body: BodyModel, items, obs_by_track, cfg: TrainConfig, gen) -> torch.Tensor:
+def fusion_loss(model: GloPro, items, obs_by_track, cfg: TrainConfig, gen) -> torch.Tensor:
     """Fusion / end-to-end stage: the causal recursion over a window (image prior when a
     detection exists, motion prior from the last M posteriors, fusion), with random gaps in the
     detections; NLL of every posterior."""
@@ -324,11 +323,11 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                 if cfg.stage == "motion":
                     loss = motion_loss(model, windows.sample(cfg.batch), cfg, gen)
                 elif cfg.stage == "image":
-                    batch = Observations.training_batch(obs, windows, cfg.batch, body, crops, rng)
+                    batch = Observations.training_batch(obs, windows, cfg.batch, crops, rng)
                     loss, _ = image_loss(model, body, batch, cfg)
                 else:  # a track starts with a detection
                     starts = windows.sample(cfg.batch, lambda t, s: bool(obs[(t.name, t.person)].found[s]))
-                    loss = fusion_loss(model, body, starts, obs, cfg, gen)
+                    loss = fusion_loss(model, starts, obs, cfg, gen)
                 if not torch.isfinite(loss):
                     raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
                 opt.zero_grad()
@@ -359,7 +358,3 @@ def _stage_parameters(model: GloPro, stage: str) -> list[torch.nn.Parameter]:
             p.requires_grad_(False)
         return list(model.fusion.parameters()) + list(model.motion_model.parameters())
     return list(model.parameters())
-
-
-def describe(cfg: TrainConfig) -> str:
-    return json.dumps(cfg.to_dict(), indent=2)
