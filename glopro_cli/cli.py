@@ -173,53 +173,28 @@ def train_cmd(
     if dataset == "3dpw" and root is None:
         raise typer.BadParameter("--dataset 3dpw needs --root /path/to/3DPW", param_hint="--root")
     cfg = TrainConfig.from_toml(config, overrides)
-    if prepare == "crops":
-        _prepare_crops(cfg)
-        return
     if prepare:
-        _prepare_observations(cfg, prepare)
+        from .data.caches import ensure_crops, ensure_observations
+
+        splits = (cfg.train_split, cfg.val_split)
+        with _progress() as bar:
+            if prepare == "crops":
+                ensure_crops(cfg.data_root, splits, cfg.model.image.crop_size, cfg.observations, progress=_bar_progress(bar))
+            else:
+                ensure_observations(cfg.data_root, splits, prepare, seed=cfg.seed, progress=_bar_progress(bar))
         return
     path = train(cfg, log=lambda m: err.print(m, highlight=False))
     typer.echo(json.dumps({"checkpoint": str(path), "stage": cfg.stage}))
 
 
-def _prepare_crops(cfg) -> None:
-    from rich.progress import Progress
+def _bar_progress(bar):
+    """A data-layer progress callback on a rich Progress: (label, total) -> advance()."""
 
-    from .io.threedpw import read_3dpw
-    from .train.data import sequence_files
-    from .train.observations import build_crops, crops_path
+    def start(label: str, total: int):
+        task = bar.add_task(label, total=total)
+        return lambda: bar.advance(task)
 
-    size = cfg.model.image.crop_size
-    files = sequence_files(cfg.data_root, cfg.train_split) + sequence_files(cfg.data_root, cfg.val_split)
-    files = [f for f in files if not crops_path(cfg.data_root, read_3dpw(f).name, size).is_file()]
-    with Progress(console=err) as bar:
-        task = bar.add_task(f"crops ({size} px)", total=len(files))
-        for f in files:
-            build_crops(f, size, source=cfg.observations)
-            bar.advance(task)
-
-
-def _prepare_observations(cfg, source: str) -> None:
-    from rich.progress import Progress
-
-    from .io.threedpw import read_3dpw
-    from .train.data import sequence_files
-    from .train.observations import build_observations, cache_path
-
-    detector = None
-    if source in ("detector", "landmarks"):
-        from .detect.blazepose import BlazePose
-
-        detector = BlazePose()
-    files = sequence_files(cfg.data_root, cfg.train_split) + sequence_files(cfg.data_root, cfg.val_split)
-    # sequences whose cache exists are skipped (delete the cache to rebuild it)
-    files = [f for f in files if not cache_path(cfg.data_root, source, read_3dpw(f).name).is_file()]
-    with Progress(console=err) as bar:
-        task = bar.add_task(f"observations ({source})", total=len(files))
-        for f in files:
-            build_observations(f, source, detector, seed=cfg.seed)
-            bar.advance(task)
+    return start
 
 
 def _progress():
@@ -473,7 +448,9 @@ def eval_cmd(
                 out.mkdir(parents=True, exist_ok=True)
                 rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
             else:
-                _ensure_observations(root, split)
+                from .data.caches import ensure_observations
+
+                ensure_observations(root, [split], "landmarks", progress=_bar_progress(bar))
                 rows = evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)
     if not rows:
         raise GloProError("nothing was evaluated (no person with enough frames)")
@@ -514,28 +491,6 @@ def _eval_variants(image_model: str, variant: str, wdir: Optional[Path]) -> dict
     if variant == "all":
         out["box-baseline"] = None
     return out
-
-
-def _ensure_observations(root: Path, split: str) -> None:
-    """Build the observations the GT-box evaluation reads (the landmark model on a ROI around
-    each GT person), where missing."""
-    from rich.progress import Progress
-
-    from .io.threedpw import read_3dpw
-    from .train.data import sequence_files
-    from .train.observations import build_observations, cache_path
-
-    todo = [f for f in sequence_files(root, split) if not cache_path(root, "landmarks", read_3dpw(f).name).is_file()]
-    if not todo:
-        return
-    from .detect.blazepose import BlazePose
-
-    det = BlazePose()
-    with Progress(console=err) as bar:
-        task = bar.add_task("detecting", total=len(todo))
-        for f in todo:
-            build_observations(f, "landmarks", det)
-            bar.advance(task)
 
 
 @app.command("bench")

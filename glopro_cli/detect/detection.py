@@ -14,7 +14,7 @@ class Detection:
     bbox (4,) x0, y0, x1, y1 (around the 33 landmarks when there are landmarks, else the
     detector's or the source's box); score: detector score in [0, 1] (a tracked person keeps the
     score of the detection that started its track); keypoints (33, 3) x, y, visibility in
-    [0, 1] in BlazePose order (``landmarks.BLAZEPOSE33``); presence (33,) in [0, 1];
+    [0, 1] in BlazePose order (``data.keypoints.BLAZEPOSE33``); presence (33,) in [0, 1];
     kp_cov (33, 2, 2) pixel² covariance of each keypoint (the "detector density" of the KL loss).
     landmark_score: the landmark model's pose flag (1.0 where no landmark model ran);
     person: the ground-truth person index where the source knows it (3DPW), else None.

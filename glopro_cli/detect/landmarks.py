@@ -24,14 +24,6 @@ COV_FLOOR_CELLS2 = 0.5**2
 # where the heatmap is not confident the landmark's Gaussian is widened by the window half-width
 UNSURE_VAR_CELLS2 = (HEATMAP_KERNEL // 2) ** 2
 
-BLAZEPOSE33 = (
-    "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye",
-    "right_eye_outer", "left_ear", "right_ear", "mouth_left", "mouth_right", "left_shoulder",
-    "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_pinky",
-    "right_pinky", "left_index", "right_index", "left_thumb", "right_thumb", "left_hip",
-    "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_heel",
-    "right_heel", "left_foot_index", "right_foot_index",
-)  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -13,17 +13,13 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..errors import GloProError
+from ..data.keypoints import BLAZEPOSE_FROM_OPENPOSE18
 from ..io.threedpw import Sequence3DPW
 from .detection import Detection
 from .json_io import read_detections
 
 N_KP = 33
 
-# BlazePose-33 landmark <- OpenPose-18 keypoint, where OpenPose has a counterpart
-BLAZEPOSE_FROM_OPENPOSE18 = {
-    0: 0, 2: 15, 5: 14, 7: 17, 8: 16, 11: 5, 12: 2, 13: 6, 14: 3, 15: 7, 16: 4,
-    23: 11, 24: 8, 25: 12, 26: 9, 27: 13, 28: 10,
-}  # fmt: skip
 # the others sit on a nearby mapped landmark, with zero visibility and presence (the position
 # only keeps them plausible for code that ignores visibility)
 NEAREST_MAPPED = {

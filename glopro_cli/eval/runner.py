@@ -21,8 +21,8 @@ from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro, causal_filter, load_checkpoint
 from ..models.inputs import lift_input
 from ..models.layers import mean_raw, raw_to_state
-from ..train.data import PersonTrack, load_tracks, sequence_files
-from ..train.observations import TrackObservations, load_observations
+from ..data.sequences import PersonTrack, load_tracks, sequence_files
+from ..data.observations import TrackObservations, load_observations
 from . import metrics as M
 
 FOOT_IDS = (29, 30, 31, 32, 33, 34)  # toes and heels among the 45 joints
@@ -170,7 +170,7 @@ def evaluate_split(
     for f in files:
         crops_by_size = {}
         for size in hmr_sizes:  # the hmr model reads RGB crops: every observed frame's, cached
-            from ..train.observations import build_crops, crops_path
+            from ..data.observations import build_crops, crops_path
 
             path = crops_path(root, f.stem, size)
             if not path.is_file():

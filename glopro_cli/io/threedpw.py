@@ -22,6 +22,7 @@ from typing import Iterator
 import numpy as np
 
 from ..body.restricted_pickle import load_restricted
+from ..data.keypoints import OPENPOSE18_FROM_45
 from ..errors import GloProError
 from .files import read_bytes
 from .atomic import atomic_path
@@ -31,16 +32,6 @@ REQUIRED_KEYS = (
     "jointPositions", "campose_valid", "img_frame_ids",
 )  # fmt: skip
 
-# OpenPose-18 (COCO) keypoints, and where each comes from among the 45 body-model joints;
-# the neck is the midpoint of the shoulders (OpenPose's definition), marked -1
-OPENPOSE18 = (
-    "nose", "neck", "right_shoulder", "right_elbow", "right_wrist", "left_shoulder", "left_elbow",
-    "left_wrist", "right_hip", "right_knee", "right_ankle", "left_hip", "left_knee", "left_ankle",
-    "right_eye", "left_eye", "right_ear", "left_ear",
-)  # fmt: skip
-OPENPOSE18_FROM_45 = (24, -1, 17, 19, 21, 16, 18, 20, 2, 5, 8, 1, 4, 7, 25, 26, 27, 28)
-# the BlazePose-33 landmark of each OpenPose-18 keypoint (-1: the neck has none)
-OPENPOSE18_TO_BLAZEPOSE33 = (0, -1, 12, 14, 16, 11, 13, 15, 24, 26, 28, 23, 25, 27, 5, 2, 8, 7)
 
 
 def openpose18_from_joints45(j45: np.ndarray) -> np.ndarray:

@@ -24,7 +24,7 @@ from ..geometry.camera import Intrinsics, project
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import REACQUIRE_GAP, GloPro, motion_only, push_history
 from ..models.inputs import lift_input
-from ..train.losses import JOINT_IDS, LANDMARK_IDS
+from ..data.keypoints import JOINT_IDS, LANDMARK_IDS
 
 # OKS falloff per landmark (COCO-like, as a fraction of the box scale)
 OKS_KAPPA = 0.08

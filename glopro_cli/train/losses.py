@@ -13,16 +13,9 @@ from ..body.model import BodyModel
 from ..body.propagation import propagate_joints
 from ..body.state import BodyState
 from ..geometry.camera import project_gaussian
+from ..data.keypoints import JOINT_IDS, LANDMARK_IDS
 from ..models.gaussian import BodyGaussian
 
-# BlazePose's 33 landmarks that have a counterpart among the 45 body-model joints: (landmark, joint)
-BLAZEPOSE_TO_JOINT45 = (
-    (0, 24), (2, 26), (5, 25), (7, 28), (8, 27), (11, 16), (12, 17), (13, 18), (14, 19), (15, 20),
-    (16, 21), (17, 39), (18, 44), (19, 36), (20, 41), (21, 35), (22, 40), (23, 1), (24, 2),
-    (25, 4), (26, 5), (27, 7), (28, 8), (29, 31), (30, 34), (31, 29), (32, 32),
-)  # fmt: skip
-LANDMARK_IDS = tuple(a for a, _ in BLAZEPOSE_TO_JOINT45)
-JOINT_IDS = tuple(b for _, b in BLAZEPOSE_TO_JOINT45)
 
 
 @dataclass

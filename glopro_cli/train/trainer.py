@@ -23,9 +23,9 @@ from ..body.state import BodyState, ErrSlices
 from ..errors import GloProError
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import REACQUIRE_GAP, GloPro, GloProConfig, load_checkpoint, motion_only, save_checkpoint
-from .data import PersonTrack, load_tracks, sequence_files
+from ..data.sequences import PersonTrack, load_tracks, sequence_files
 from .losses import LossWeights, beta_prior, nll, reprojection_terms
-from .observations import Observations, load_observations
+from ..data.observations import Observations, load_observations
 
 STAGES = ("image", "motion", "fusion", "end2end")
 
@@ -303,7 +303,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         obs = {(t.name, t.person): load_observations(cfg.data_root, t, cfg.observations) for t in tracks}
     crops = None
     if cfg.stage == "image" and cfg.model.image.kind == "hmr":
-        from .observations import CropSet
+        from ..data.observations import CropSet
 
         crops = CropSet(cfg.data_root, tracks, cfg.model.image.crop_size)
     length = (cfg.model.motion.history + cfg.rollout) if cfg.stage == "motion" else cfg.window

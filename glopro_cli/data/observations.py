@@ -23,7 +23,8 @@ import torch
 from ..body.state import BodyState
 from ..errors import GloProError
 from ..io.atomic import atomic_path
-from ..io.threedpw import OPENPOSE18_TO_BLAZEPOSE33, Sequence3DPW, read_3dpw
+from ..data.keypoints import OPENPOSE18_TO_BLAZEPOSE33
+from ..io.threedpw import Sequence3DPW, read_3dpw
 from ..models.image import ImageInput
 from ..geometry.camera import Intrinsics
 from ..models.inputs import lift_input
@@ -294,7 +295,7 @@ def build_crops(seq_path: Path, size: int = 128, every: int = 2, source: str = "
     ``person (M,)``, ``frame (M,)``."""
     from ..detect.crops import make_crop
     from ..detect.detection import Detection
-    from .data import sequence_intrinsics
+    from .sequences import sequence_intrinsics
 
     seq = read_3dpw(seq_path)
     root = seq.dataset_root()
