@@ -33,6 +33,17 @@ _DEBUG = {"on": False}
 ModelOpt = typer.Option(
     None, "--model", "-m", help="SMPL .pkl/.npz file (default: the shipped open body model)."
 )
+# file outputs: replaced by default (atomically, only when the run succeeds; an output that is an
+# input is always refused), see README "Outputs"
+OverwriteOpt = typer.Option(
+    True, "--overwrite/--no-overwrite", help="Replace an existing output (atomically, when the run succeeds)."
+)
+
+
+def _body_model_file(path: Optional[Path]) -> Path:
+    from .body.model import default_model_path
+
+    return path if path is not None else default_model_path()
 
 
 @app.callback()
@@ -70,17 +81,20 @@ def body_pose(
     state: Path = typer.Argument(..., help="State JSON: betas, body_pose (23x4 xyzw), global_orient, transl."),
     out: Path = typer.Option(..., "--out", "-o", help="Output PLY (camera coordinates, metres)."),
     model: Optional[Path] = ModelOpt,
+    overwrite: bool = OverwriteOpt,
 ):
     """Pose the body model at a state and write the mesh as PLY."""
     from .body.lbs import skin
     from .body.model import load_body_model
     from .io.mesh import write_ply
+    from .io.outputs import claim_output
     from .io.state_json import read_state_json
 
-    s = read_state_json(state)
-    m = load_body_model(model)
-    verts = skin(m, s).vertices[0].numpy()
-    write_ply(out, verts, m.faces, comments=[f"glopro {__version__} body pose", f"model {m.name} sha256 {m.sha256}"])
+    with claim_output(out, [state, _body_model_file(model)], overwrite):
+        s = read_state_json(state)
+        m = load_body_model(model)
+        verts = skin(m, s).vertices[0].numpy()
+        write_ply(out, verts, m.faces, comments=[f"glopro {__version__} body pose", f"model {m.name} sha256 {m.sha256}"])
     err.print(f"wrote {out} ({verts.shape[0]} vertices)")
 
 
@@ -109,12 +123,14 @@ def synth(
     occluders: int = typer.Option(1, "--occluders", min=0, help="Moving occluders per sequence."),
     prefix: str = typer.Option("synth", "--prefix", help="Sequence names are PREFIX_000, PREFIX_001, ..."),
     no_images: bool = typer.Option(False, "--no-images", help="Skip imageFiles/ (frames stay in video.mp4)."),
+    overwrite: bool = typer.Option(False, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."),
 ):
     """Generate synthetic sequences in the 3DPW layout, with video.mp4, a TUM trajectory and
     intrinsics.json per sequence. One sequence is written flat into OUT; several go to OUT/NAME/."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from .body.model import load_body_model
+    from .io.outputs import claim_output
     from .synth.scene import SynthConfig, make_sequence
 
     if camera not in ("static", "follow", "orbit", "handheld", "mixed"):
@@ -124,9 +140,8 @@ def synth(
         split=split, seed=seed, images=not no_images, occluders=occluders, prefix=prefix,
     )  # fmt: skip
     model = load_body_model()
-    out.mkdir(parents=True, exist_ok=True)
     summaries = []
-    with Progress(
+    with claim_output(out, [], overwrite, folder=True), Progress(
         TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err
     ) as bar:
         task = bar.add_task("rendering", total=sequences * frames)
@@ -183,7 +198,21 @@ def train_cmd(
             else:
                 ensure_observations(cfg.data_root, splits, prepare, seed=cfg.seed, progress=_bar_progress(bar))
         return
-    path = train(cfg, log=lambda m: err.print(m, highlight=False))
+    import contextlib
+    import os
+
+    from .io.outputs import claim_output
+
+    # the checkpoint is never one of its inputs, and one run writes it; only rank 0 writes outputs
+    rank0 = os.environ.get("RANK", "0") == "0"
+    inputs = [config] + [p for p in (cfg.init, cfg.init_motion) if p]
+    if rank0:
+        try:
+            Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise GloProError(f"cannot make the output folder: {e.strerror}", Path(cfg.out).parent) from None
+    with claim_output(Path(cfg.out), inputs) if rank0 else contextlib.nullcontext():
+        path = train(cfg, log=lambda m: err.print(m, highlight=False))
     typer.echo(json.dumps({"checkpoint": str(path), "stage": cfg.stage}))
 
 
@@ -210,12 +239,14 @@ def detect(
     every: int = typer.Option(1, "--every", min=1, help="Process every N-th frame (others are absent from the JSON)."),
     max_people: int = typer.Option(8, "--max-people", min=1, help="At most this many people per frame."),
     tiles: str = typer.Option("auto", "--tiles", help="auto | off | N: detector tiles down to N pixels (for small people)."),
+    overwrite: bool = OverwriteOpt,
 ):
     """Person boxes and 33 BlazePose keypoints with covariances per frame, as a detections JSON."""
     from .detect.run import detect_video, parse_tiles
+    from .io.outputs import claim_output
 
     tiles_value = parse_tiles(tiles)
-    with _progress() as bar:
+    with claim_output(out, [video], overwrite), _progress() as bar:
         task = bar.add_task(f"detect {video.name}", total=None)
         summary = detect_video(video, out, every=every, max_people=max_people, tiles=tiles_value,
                                start=lambda n: bar.update(task, total=n or None),
@@ -313,6 +344,7 @@ def track_cmd(
     max_people: int = typer.Option(8, "--max-people", min=1, help="Most people per frame."),
     max_age: int = typer.Option(45, "--max-age", min=0, help="Frames a lost person is predicted before the track ends."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
+    overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
 ):
     """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
@@ -325,7 +357,7 @@ def track_cmd(
         body_model=str(body_model) if body_model else None, device=device, fps=fps, start_time=start_time,
         time_offset=time_offset, pose_tolerance=pose_tolerance, static_camera=static_camera,
         detections=str(detections) if detections else None, tiles=tiles, max_people=max_people,
-        max_age=max_age, resume=resume,
+        max_age=max_age, resume=resume, overwrite=overwrite,
     )  # fmt: skip
     if manifest is not None:
         results = run_manifest(manifest, out_dir, shard, opts, log=lambda m: err.print(m, highlight=False))
@@ -355,6 +387,7 @@ def export_ply_cmd(
     frame: str = typer.Option("camera", "--frame", help="camera | world coordinates."),
     vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the colour scale in metres (default: 99th percentile)."),
     body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (meshes of the same names are replaced)."),
 ):
     """One PLY per track and frame, vertices coloured by their positional standard deviation."""
     from .body.model import load_body_model
@@ -367,7 +400,10 @@ def export_ply_cmd(
             ids = [int(x) for x in tracks.split(",")]
         except ValueError:
             raise typer.BadParameter("expected comma-separated integers", param_hint="--tracks") from None
-    n = export_ply(read_tracks(tracks_file), load_body_model(body_model), out, _frames_range(frames), ids, frame, vmax)
+    from .io.outputs import claim_output
+
+    with claim_output(out, [tracks_file, _body_model_file(body_model)], overwrite, folder=True):
+        n = export_ply(read_tracks(tracks_file), load_body_model(body_model), out, _frames_range(frames), ids, frame, vmax)
     err.print(f"wrote {n} meshes and legend.png to {out}")
 
 
@@ -375,12 +411,15 @@ def export_ply_cmd(
 def export_npz_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output .npz."),
+    overwrite: bool = OverwriteOpt,
 ):
     """smplx-ready parameters (axis-angle global_orient/body_pose, betas, transl) per track."""
     from .io.exports import export_npz
     from .io.hdf5_tracks import read_tracks
+    from .io.outputs import claim_output
 
-    n = export_npz(read_tracks(tracks_file), out)
+    with claim_output(out, [tracks_file], overwrite):
+        n = export_npz(read_tracks(tracks_file), out)
     err.print(f"wrote {n} tracks to {out}")
 
 
@@ -391,15 +430,17 @@ def render_cmd(
     out: Path = typer.Option(Path("overlay.mp4"), "--out", "-o", help="Output video."),
     vmax: float = typer.Option(0.1, "--vmax", help="Top of the uncertainty colour scale (m)."),
     body_model: Optional[Path] = typer.Option(None, "--body-model"),
+    overwrite: bool = OverwriteOpt,
 ):
     """Draw the tracked meshes over the video, coloured by uncertainty, with track ids."""
     from rich.progress import Progress
 
     from .body.model import load_body_model
     from .io.hdf5_tracks import read_tracks
+    from .io.outputs import claim_output
     from .io.overlay import render_overlay
 
-    with Progress(console=err) as bar:
+    with claim_output(out, [tracks_file, video, _body_model_file(body_model)], overwrite), Progress(console=err) as bar:
         task = bar.add_task("rendering", total=None)
         n = render_overlay(read_tracks(tracks_file), load_body_model(body_model), video, out,
                            vmax=vmax, progress=lambda k, total: bar.update(task, completed=k, total=total or None))  # fmt: skip
@@ -419,6 +460,7 @@ def eval_cmd(
     tracks: Optional[Path] = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
     gt: Optional[Path] = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
+    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."),
 ):
     """Run the causal tracker on a benchmark (or evaluate a tracks file) and write CSV/Markdown/PNG reports."""
     from rich.progress import Progress
@@ -429,34 +471,37 @@ def eval_cmd(
 
     if dataset not in ("synth", "3dpw"):
         raise typer.BadParameter("expected synth or 3dpw", param_hint="--dataset")
-    body = load_body_model()  # predictions: the body model the networks were trained with
-    gt_bodies = _gendered_models(smpl_dir) if smpl_dir else None
-    if tracks is not None:
-        if gt is None:
-            raise typer.BadParameter("--tracks needs --gt sequence.pkl", param_hint="--gt")
-        rows = evaluate_tracks_file(body, tracks, gt)
-    else:
-        if root is None:
-            raise typer.BadParameter("--root is required (or --tracks with --gt)", param_hint="--root")
-        if boxes not in ("gt", "detector"):
-            raise typer.BadParameter("expected gt or detector", param_hint="--boxes")
-        variants = _eval_variants(image_model, variant, weights_dir_)
-        with Progress(console=err) as bar:
-            task = bar.add_task("evaluating", total=None)
-            step = lambda m: bar.update(task, description=m, advance=1)  # noqa: E731
-            if boxes == "detector":
-                out.mkdir(parents=True, exist_ok=True)
-                rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
-            else:
-                from .data.caches import ensure_observations
+    from .io.outputs import claim_output
 
-                ensure_observations(root, [split], "landmarks", progress=_bar_progress(bar))
-                rows = evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)
-    if not rows:
-        raise GloProError("nothing was evaluated (no person with enough frames)")
-    summary = write_reports(rows, out)
-    err.print(summary.to_string(float_format=lambda v: f"{v:.2f}"), highlight=False)
-    typer.echo(json.dumps({"report": str(out), "rows": len(rows)}))
+    with claim_output(out, [root, tracks, gt, weights_dir_, smpl_dir], overwrite, folder=True):
+        body = load_body_model()  # predictions: the body model the networks were trained with
+        gt_bodies = _gendered_models(smpl_dir) if smpl_dir else None
+        if tracks is not None:
+            if gt is None:
+                raise typer.BadParameter("--tracks needs --gt sequence.pkl", param_hint="--gt")
+            rows = evaluate_tracks_file(body, tracks, gt)
+        else:
+            if root is None:
+                raise typer.BadParameter("--root is required (or --tracks with --gt)", param_hint="--root")
+            if boxes not in ("gt", "detector"):
+                raise typer.BadParameter("expected gt or detector", param_hint="--boxes")
+            variants = _eval_variants(image_model, variant, weights_dir_)
+            with Progress(console=err) as bar:
+                task = bar.add_task("evaluating", total=None)
+                step = lambda m: bar.update(task, description=m, advance=1)  # noqa: E731
+                if boxes == "detector":
+                    out.mkdir(parents=True, exist_ok=True)
+                    rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
+                else:
+                    from .data.caches import ensure_observations
+
+                    ensure_observations(root, [split], "landmarks", progress=_bar_progress(bar))
+                    rows = evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)
+        if not rows:
+            raise GloProError("nothing was evaluated (no person with enough frames)")
+        summary = write_reports(rows, out)
+        err.print(summary.to_string(float_format=lambda v: f"{v:.2f}"), highlight=False)
+        typer.echo(json.dumps({"report": str(out), "rows": len(rows)}))
 
 
 def _gendered_models(smpl_dir: Path) -> dict:

@@ -9,6 +9,8 @@ interrupted run leaves a valid partial file that ``--resume`` continues identica
 from __future__ import annotations
 
 import dataclasses
+import json
+import os
 import signal
 import time
 from dataclasses import dataclass
@@ -18,13 +20,15 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ..body.model import BodyModel, load_body_model, sha256_of
+from ..body.model import BodyModel, default_model_path, load_body_model, sha256_of
 from ..body.propagation import propagate_joints
 from ..body.state import ErrSlices, split_err
 from ..errors import GloProError, GloProInterrupted
 from ..geometry.rotations import quat_product, rotmat_to_quat
 from ..io import video as video_io
+from ..io.fingerprints import differences, fingerprints
 from ..io.hdf5_tracks import TracksWriter, partial_path
+from ..io.outputs import claim_output
 from ..io.intrinsics import intrinsics_to_dict, read_intrinsics
 from ..io.tum import read_tum
 from ..models.gaussian import BodyGaussian
@@ -51,6 +55,7 @@ class TrackOptions:
     max_age: int = 45
     min_hits: int = 3
     resume: bool = False
+    overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = 1  # torch intra-op threads: the per-frame ops are small, and a second thread
     # mostly waits (measured: 28 vs 4 frames/s on 2 busy cores); the other core decodes/detects
 
@@ -158,7 +163,77 @@ def run_track(
     progress: Callable[[int, int], None] | None = None,
     log: Callable[[str], None] = lambda m: None,
 ) -> dict:
-    """Track every person in ``video``; write ``out`` (HDF5). Returns the run's summary."""
+    """Track every person in ``video``; write ``out`` (HDF5). Returns the run's summary.
+    The output is checked against the inputs and locked first (``io.outputs.claim_output``)."""
+    with claim_output(Path(out), _input_files(video, intrinsics, poses, opts).values(), overwrite=opts.overwrite):
+        return _run_track(Path(video), Path(out), Path(intrinsics), poses, opts, progress, log)
+
+
+def _input_files(video, intrinsics, poses, opts: TrackOptions) -> dict[str, Path | None]:
+    """Every file a run reads, by role (None: not used), for the output guard and --resume."""
+    return {
+        "video": Path(video), "poses": None if poses is None else Path(poses), "intrinsics": Path(intrinsics),
+        "detections": Path(opts.detections) if opts.detections else None,
+        "weights": Path(opts.weights) if opts.weights else default_weights(opts.image_model),
+        "body_model": Path(opts.body_model) if opts.body_model else default_model_path(),
+    }  # fmt: skip
+
+
+# options that do not change the result (the files are compared by fingerprint instead)
+_NOT_RESUMED = ("resume", "overwrite", "weights", "body_model", "detections")
+
+
+def _resumable_config(config: dict) -> dict:
+    track = {k: v for k, v in config.get("track", {}).items() if k not in _NOT_RESUMED}
+    return json.loads(json.dumps({**config, "track": track}))
+
+
+def check_resumable(attrs, inputs: dict, config: dict, partial: Path) -> None:
+    """Refuse to resume a partial file made from other input files or another configuration."""
+    hint = "start again without --resume"
+    if "inputs" not in attrs:
+        raise GloProError(f"the partial file records no input fingerprints (an older glopro made it): {hint}", partial)
+    recorded = json.loads(attrs["inputs"])
+    diff = differences(recorded, inputs)
+    if diff:
+        raise GloProError(f"cannot resume: the {', '.join(diff)} differ{'s' if len(diff) == 1 else ''} from the "
+                          f"one{'s' if len(diff) > 1 else ''} this partial file was made from: {hint}", partial)  # fmt: skip
+    old, new = _flat(_resumable_config(json.loads(attrs["config"]))), _flat(_resumable_config(config))
+    keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+    if keys:
+        what = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in keys[:3])
+        raise GloProError(f"cannot resume: the configuration differs ({what}): {hint}", partial)
+
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _test_interrupt() -> tuple[int, int] | None:
+    """GLOPRO_TEST_INTERRUPT_AT=FRAME:SIGNAME (tests only): the run sends itself that signal
+    after frame FRAME, through os.kill, as a user's Ctrl-C or a scheduler's SIGTERM would."""
+    spec = os.environ.get("GLOPRO_TEST_INTERRUPT_AT")
+    if not spec:
+        return None
+    frame, name = spec.split(":")
+    return int(frame), int(getattr(signal, name))
+
+
+def _run_track(
+    video: Path,
+    out: Path,
+    intrinsics: Path,
+    poses: Path | None,
+    opts: TrackOptions,
+    progress: Callable[[int, int], None] | None,
+    log: Callable[[str], None],
+) -> dict:
     torch.set_num_threads(max(1, opts.threads))
     info = video_io.probe(video)
     fps = opts.fps or info.fps
@@ -182,12 +257,14 @@ def run_track(
         "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,
         "weights": weights.name, "weights_sha256": sha256_of(weights),
         "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": dataclasses.asdict(tracker.cfg)},
+        "inputs": fingerprints(_input_files(video, intrinsics, poses, opts)),
     }  # fmt: skip
     if not opts.resume and partial_path(out).exists():
         partial_path(out).unlink()
     writer = TracksWriter(out, meta, resume=opts.resume)
     start = 0
     if opts.resume:
+        check_resumable(writer.f.attrs, meta["inputs"], meta["config"], writer.tmp)
         start = writer.frames_done
         writer.truncate_after(start)
         state = writer.resume_state()
@@ -200,6 +277,7 @@ def run_track(
     t_start = time.perf_counter()
     k = start - 1
     done = False
+    test_interrupt = _test_interrupt()
 
     def flush(upto: int) -> None:
         for tid, rows in sorted(pending.items()):
@@ -231,12 +309,21 @@ def run_track(
                     progress(k + 1, len(ts))
                 if (k + 1) % opts.flush_every == 0:
                     flush(k + 1)
+                if test_interrupt is not None and k == test_interrupt[0]:
+                    os.kill(os.getpid(), test_interrupt[1])
+                    while not intr.hit:  # the handler runs at the next bytecode boundary
+                        time.sleep(0.001)
                 if intr.hit:
-                    flush(k + 1)
+                    # The partial keeps the last flush boundary, not frame k + 1: the detector's ROI
+                    # tracking state is reset at boundaries only, so a run resumed from k + 1
+                    # would see other boxes than the uninterrupted one (at most flush_every - 1
+                    # frames are redone).
+                    saved = writer.frames_done
                     writer.close()
+                    kept = f"frames 0-{saved - 1} are saved in" if saved else "no frame is saved yet in"
                     raise GloProInterrupted(
-                        f"interrupted ({intr.hit}) after frame {k}; the partial result is in "
-                        f"{partial_path(out).name}: continue with --resume", out
+                        f"interrupted ({intr.hit}) after frame {k}; {kept} {partial_path(out).name}: "
+                        f"continue with --resume", out
                     )
             n_frames = k + 1
             if n_expected and n_frames < n_expected - 1:

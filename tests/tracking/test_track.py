@@ -107,7 +107,7 @@ def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(clip, tracks_fil
     assert not out.exists()
     partial = out.with_name(out.name + ".partial")
     with h5py.File(partial) as f:  # a valid, readable partial file
-        assert f.attrs["frames_done"] == 45 and not f.attrs["complete"]
+        assert f.attrs["frames_done"] == 40 and not f.attrs["complete"]  # the last flush boundary
     opts.resume = True
     run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
     a, b = read_tracks(tracks_file), read_tracks(out)
