@@ -3,6 +3,7 @@
     /                      attrs: format, format_version, glopro_version, created_utc,
                            intrinsics (JSON), fps, video_width, video_height, video,
                            body_model, body_model_sha256, weights, weights_sha256, config (JSON),
+                           inputs (JSON: fingerprints of the input files, io.fingerprints),
                            complete (bool), frames_done, dropped_nonfinite
     /frames/timestamp      (F,)      seconds
     /frames/T_WC           (F,4,4)   camera pose in the world, NaN where no pose
@@ -23,6 +24,7 @@ readable file, and ``/_resume`` holds what a resumed run needs to continue ident
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -35,6 +37,7 @@ import torch
 
 from .. import __version__
 from ..errors import GloProError
+from .guarded_file import WriteGuardedFile
 
 FORMAT = "glopro-tracks"
 FORMAT_VERSION = 1
@@ -76,18 +79,41 @@ class TracksWriter:
         self.tmp = partial_path(self.path)
         if not self.path.parent.is_dir():
             raise GloProError("output folder does not exist", self.path.parent)
+        self.raw = None
         try:
             if resume:
                 if not self.tmp.is_file():
                     raise GloProError(f"nothing to resume: {self.tmp.name} does not exist", self.path)
-                self.f = h5py.File(self.tmp, "r+")
+                # h5py writes through a WriteGuardedFile: a full disk is one error, not a crash
+                self.raw = WriteGuardedFile(self.tmp, "r+")
+                self.f = h5py.File(self.raw, "r+")
                 if self.f.attrs.get("format") != FORMAT:
                     raise GloProError("the partial file is not a glopro tracks file", self.tmp)
             else:
-                self.f = h5py.File(self.tmp, "w")
-                self._create(meta)
+                self.raw = WriteGuardedFile(self.tmp, "w")
+                self.f = h5py.File(self.raw, "w")
+                with self._writing():
+                    self._create(meta)
         except OSError as e:
-            raise GloProError(f"cannot write output ({e})", self.tmp) from None
+            if self.raw is not None:
+                self.raw.close()
+            raise GloProError(f"cannot write output ({e.strerror or e})", self.tmp) from None
+
+    @contextlib.contextmanager
+    def _writing(self):
+        """Around every write: a failed write (full disk, quota, file size limit) removes the
+        partial file (its contents are incomplete) and becomes one GloProError."""
+        try:
+            yield
+        except Exception:
+            if self.raw is None or self.raw.error is None:
+                raise
+        if self.raw is not None and self.raw.error is not None:
+            err = self.raw.error
+            self.close()
+            self.tmp.unlink(missing_ok=True)
+            raise GloProError(f"cannot write the output: {err.strerror or err}; the incomplete "
+                              f"{self.tmp.name} was removed and {self.path.name} not written", self.tmp.parent)  # fmt: skip
 
     def _create(self, meta: dict) -> None:
         a = self.f.attrs
@@ -115,6 +141,10 @@ class TracksWriter:
         return torch.load(io.BytesIO(self.f["_resume"][()].tobytes()), weights_only=True)
 
     def add_frames(self, timestamps: np.ndarray, T_WC: np.ndarray, valid: np.ndarray) -> None:
+        with self._writing():
+            self._add_frames(timestamps, T_WC, valid)
+
+    def _add_frames(self, timestamps: np.ndarray, T_WC: np.ndarray, valid: np.ndarray) -> None:
         fr = self.f["frames"]
         n = fr["timestamp"].shape[0]
         m = len(timestamps)
@@ -125,6 +155,10 @@ class TracksWriter:
 
     def add_rows(self, track_id: int, rows: dict[str, np.ndarray]) -> None:
         """Append rows (each field (R, ...)) to track ``track_id``."""
+        with self._writing():
+            self._add_rows(track_id, rows)
+
+    def _add_rows(self, track_id: int, rows: dict[str, np.ndarray]) -> None:
         name = str(track_id)
         tracks = self.f["tracks"]
         if name not in tracks:
@@ -143,12 +177,13 @@ class TracksWriter:
         """Flush so the partial file is readable, with the state a resumed run continues from."""
         buf = io.BytesIO()
         torch.save(state, buf)
-        if "_resume" in self.f:
-            del self.f["_resume"]
-        self.f.create_dataset("_resume", data=np.frombuffer(buf.getvalue(), np.uint8))
-        self.f.attrs["frames_done"] = frames_done
-        self.f.attrs["dropped_nonfinite"] = dropped_nonfinite
-        self.f.flush()
+        with self._writing():
+            if "_resume" in self.f:
+                del self.f["_resume"]
+            self.f.create_dataset("_resume", data=np.frombuffer(buf.getvalue(), np.uint8))
+            self.f.attrs["frames_done"] = frames_done
+            self.f.attrs["dropped_nonfinite"] = dropped_nonfinite
+            self.f.flush()
 
     def truncate_after(self, frames_done: int) -> None:
         """Drop frames and rows written beyond ``frames_done`` (a run killed between flushes)."""
@@ -164,19 +199,27 @@ class TracksWriter:
                 del self.f["tracks"][name]
 
     def finish(self, frames_done: int, dropped_nonfinite: int = 0) -> None:
-        if "_resume" in self.f:
-            del self.f["_resume"]
-        self.f.attrs["frames_done"] = frames_done
-        self.f.attrs["dropped_nonfinite"] = dropped_nonfinite
-        self.f.attrs["complete"] = True
-        self.f.close()
-        os.replace(self.tmp, self.path)
+        with self._writing():
+            if "_resume" in self.f:
+                del self.f["_resume"]
+            self.f.attrs["frames_done"] = frames_done
+            self.f.attrs["dropped_nonfinite"] = dropped_nonfinite
+            self.f.attrs["complete"] = True
+            self.f.close()
+            self.raw.fsync()  # the data is on the device before the name says "complete"
+        self.raw.close()
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as e:
+            raise GloProError(f"cannot move the finished output into place: {e.strerror}", self.path) from None
 
     def close(self) -> None:
         try:
             self.f.close()
         except Exception:
             pass
+        if self.raw is not None:
+            self.raw.close()
 
 
 def read_tracks(path: str | Path) -> dict:

@@ -13,6 +13,7 @@ import contextlib
 import errno
 import fcntl
 import os
+import shutil
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -157,7 +158,7 @@ def claim_output(
     ``overwrite`` (a folder: a non-empty one); an output another glopro process is writing.
     The writer inside the block replaces the output atomically (``atomic_path`` or a
     ``.partial`` renamed at the end), so a failed run leaves the old output as it was. A folder
-    this call made is removed again if the block fails and leaves it empty.
+    this call made is removed again, with what the block wrote into it, if the block fails.
     """
     out = Path(out)
     inputs = list(inputs)
@@ -179,9 +180,36 @@ def claim_output(
                 raise GloProError(f"cannot make the output folder: {e.strerror}", out) from None
         yield out
     except BaseException:
-        if made is not None:
-            with contextlib.suppress(OSError):
-                made.rmdir()  # only if empty
+        if made is not None:  # this run made the folder: a failure leaves nothing under its name
+            shutil.rmtree(made, ignore_errors=True)
         raise
     finally:
         lock.release()
+
+
+def verify_video(tmp: str | Path, frames: int, final: str | Path) -> None:
+    """Refuse a video that OpenCV wrote short: its writer drops frames silently when the disk
+    fills, so the container must hold ``frames`` frames and the last one must decode."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(tmp))
+    try:
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0) if cap.isOpened() else 0
+        ok = n == frames
+        if ok and frames > 0:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, frames - 1)
+            ok, _ = cap.read()
+    finally:
+        cap.release()
+    if not ok:
+        free = _free_bytes(Path(tmp).parent)
+        why = "the disk is full" if free is not None and free < (1 << 20) else "the video writer failed"
+        raise GloProError(f"cannot write the video: {why} (it holds {n} of {frames} frames); nothing was written", final)
+
+
+def _free_bytes(folder: Path) -> int | None:
+    try:
+        st = os.statvfs(folder)
+        return st.f_bavail * st.f_frsize
+    except OSError:
+        return None

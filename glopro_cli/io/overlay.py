@@ -16,6 +16,7 @@ from ..errors import GloProError
 from ..geometry.camera import Intrinsics
 from . import video as video_io
 from .atomic import atomic_path
+from .outputs import verify_video
 from .exports import colors_for, track_states, vertex_std
 from .raster import Mesh, paint_meshes
 
@@ -77,4 +78,5 @@ def render_overlay(
                     progress(n, info.frame_count)
         finally:
             writer.release()
+        verify_video(tmp, n, out)  # OpenCV drops frames silently on a full disk
     return n

@@ -16,6 +16,7 @@ from ..body.lbs import skin
 from ..body.model import BodyModel
 from ..errors import GloProError
 from ..io.atomic import atomic_path
+from ..io.outputs import verify_video
 from ..io.intrinsics import write_intrinsics
 from ..io.threedpw import Sequence3DPW, openpose18_from_joints45, write_3dpw
 from ..io.tum import write_tum
@@ -243,12 +244,13 @@ def write_sequence(
                 meshes += [o.mesh(k) for o in plan.occluders]
                 bgr = np.ascontiguousarray(renderer.render(T_CW[k], meshes)[..., ::-1])
                 writer.write(bgr)
-                if cfg.images:
-                    cv2.imwrite(str(img_dir / f"image_{k:05d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 90])
+                if cfg.images and not cv2.imwrite(str(img_dir / f"image_{k:05d}.jpg"), bgr, [cv2.IMWRITE_JPEG_QUALITY, 90]):
+                    raise GloProError("cannot write the frame image (disk full?)", img_dir / f"image_{k:05d}.jpg")
                 if progress:
                     progress(1)
         finally:
             writer.release()
+        verify_video(tmp_video, N, side / "video.mp4")  # OpenCV drops frames silently on a full disk
     write_3dpw(seq_dir / f"{name}.pkl", plan.seq)
     write_tum(side / "traj.txt", np.arange(N) / FPS, plan.T_WC, comment=f"glopro synth {name}, camera {plan.camera}")
     write_intrinsics(side / "intrinsics.json", K)

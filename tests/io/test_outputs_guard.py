@@ -8,12 +8,11 @@ import hashlib
 import os
 
 import pytest
+from helpers import run_cli
 
 from glopro_cli.errors import GloProError
 from glopro_cli.io.outputs import OutputLock, claim_output, lock_path
 from glopro_cli.tracking.run import TrackOptions, run_track
-
-from helpers import run_cli
 
 
 def _sha(p) -> str:
