@@ -204,3 +204,29 @@ def test_resume_accepts_a_copy_of_the_same_inputs(clip, json_reference, tmp_path
     run_track(video, out, clip / "intrinsics.json", clip / "traj.txt", opts)
     with h5py.File(out) as f, h5py.File(json_reference) as g:
         assert np.allclose(f["tracks/0/world/root"][()], g["tracks/0/world/root"][()], atol=1e-6)
+
+
+_KILLED_RUN = """
+import sys
+from pathlib import Path
+from glopro_cli.tracking.run import TrackOptions, run_track
+clip, out, resume = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3] == "1"
+run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt",
+          TrackOptions(detections=str(clip / "dets.json"), flush_every=20, resume=resume))
+"""
+
+
+@pytest.mark.parametrize("frame", [33, 59])
+def test_resume_after_kill_9_equals_the_uninterrupted_run(clip, json_reference, tmp_path, frame):
+    import subprocess
+    import sys
+
+    out = tmp_path / "t.h5"
+    cmd = [sys.executable, "-c", _KILLED_RUN, str(clip), str(out)]
+    r = subprocess.run([*cmd, "0"], env={**os.environ, "GLOPRO_TEST_INTERRUPT_AT": f"{frame}:SIGKILL"}, capture_output=True)
+    assert r.returncode == -9
+    with h5py.File(out.with_name("t.h5.partial")) as f:
+        assert f.attrs["frames_done"] == (frame + 1) // FLUSH * FLUSH
+    r = subprocess.run([*cmd, "1"], capture_output=True, text=True)  # the stale lock of the killed run is free
+    assert r.returncode == 0, r.stderr
+    assert_same_file(json_reference, out)
