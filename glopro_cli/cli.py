@@ -16,7 +16,8 @@ from rich.console import Console
 from . import __version__
 from .errors import GloProError
 
-err = Console(stderr=True)
+err = Console(stderr=True, markup=False, soft_wrap=True)  # user text (paths, file contents) is never markup
+# ("[fx 0 cx]" stays), and a message stays one line however long its paths are
 app = typer.Typer(
     help="GloPro: uncertainty-aware 3D human pose estimation and tracking from video.",
     no_args_is_help=True,
@@ -363,6 +364,9 @@ def track_cmd(
         results = run_manifest(manifest, out_dir, shard, opts, log=lambda m: err.print(m, highlight=False))
         if as_json:
             typer.echo(json.dumps(results))
+        failed = [str(r["line"]) for r in results if "error" in r]
+        if failed:
+            raise GloProError(f"{len(failed)} of {len(results)} rows failed (line {', '.join(failed)})", manifest)
         return
     if video is None or intrinsics is None:
         raise typer.BadParameter("give VIDEO and --intrinsics (or --manifest)")
@@ -440,9 +444,10 @@ def render_cmd(
     from .io.outputs import claim_output
     from .io.overlay import render_overlay
 
+    data = read_tracks(tracks_file)  # before the progress bar: a refused file stays one line
     with claim_output(out, [tracks_file, video, _body_model_file(body_model)], overwrite), Progress(console=err) as bar:
         task = bar.add_task("rendering", total=None)
-        n = render_overlay(read_tracks(tracks_file), load_body_model(body_model), video, out,
+        n = render_overlay(data, load_body_model(body_model), video, out,
                            vmax=vmax, progress=lambda k, total: bar.update(task, completed=k, total=total or None))  # fmt: skip
     err.print(f"wrote {out} ({n} frames)")
 
@@ -564,7 +569,9 @@ def main() -> None:
     except GloProError as e:
         if _DEBUG["on"]:
             raise
-        err.print(f"[red]error:[/red] {e}", highlight=False, soft_wrap=True)
+        one_line = " ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())  # e.g. torch's multi-line reasons
+        err.print("error: ", style="red", end="")
+        err.print(one_line, highlight=False, soft_wrap=True)
         sys.exit(e.exit_code)
 
 

@@ -73,6 +73,24 @@ class DetectionsJsonSource:
     def __call__(self, frame_index: int, image_rgb: np.ndarray | None = None) -> list[Detection]:
         return list(self.frames.get(int(frame_index), []))
 
+    def check_video(self, width: int, height: int, n_frames: int) -> None:
+        """Refuse a detections file made for another video: its recorded image size, frames
+        beyond the video's ``n_frames`` (0: unknown, not checked) and boxes wholly outside the
+        image. A box that only overlaps the border is fine (people walk out of view)."""
+        w, h = self.header["width"], self.header["height"]
+        if (w, h) != (width, height):
+            raise GloProError(f"detections are for a {w}x{h} video but this one is {width}x{height}", self.path)
+        if n_frames > 0 and self.frames and max(self.frames) >= n_frames:
+            k = max(self.frames)
+            raise GloProError(f"detections for frame {k}, but the video has {n_frames} frames (0..{n_frames - 1})",
+                              self.path, f"frame {k}")  # fmt: skip
+        for k in sorted(self.frames):
+            for j, d in enumerate(self.frames[k]):
+                x0, y0, x1, y1 = d.bbox
+                if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
+                    raise GloProError(f"bbox {np.round(d.bbox, 1).tolist()} lies wholly outside the {width}x{height} image",
+                                      self.path, f"frame {k} person {j}")  # fmt: skip
+
 
 def openpose18_to_detection(kp18: np.ndarray, person: int | None = None) -> Detection | None:
     """OpenPose-18 keypoints (3, 18) or (18, 3) (x, y, confidence) -> a Detection, or None when

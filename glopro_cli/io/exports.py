@@ -69,7 +69,6 @@ def export_ply(
     """One PLY per track and frame (``track<id>_frame<k>.ply``), coloured by vertex std; returns
     the number of meshes. The colour scale (0 .. vmax metres; default: the 99th percentile over
     everything exported) is in each PLY's comments and in ``legend.png``."""
-    out_dir.mkdir(parents=True, exist_ok=True)
     if frame not in ("camera", "world"):
         raise GloProError(f"--frame must be camera or world, not '{frame}'")
     jobs = []
@@ -87,17 +86,18 @@ def export_ply(
             with torch.inference_mode():
                 verts, cov = propagate_vertices(body, state.map(lambda a: a.float()), var.float())
             if frame == "world":
-                T = torch.as_tensor(data["frames"]["T_WC"][tr["frame_index"][chunk]], dtype=torch.float32)
+                T = torch.as_tensor(data["frames"]["T_WC"][tr["frame_index"][chunk]], dtype=torch.float64)
                 if not torch.isfinite(T).all():
                     raise GloProError("some frames have no camera pose: export them with --frame camera")
                 R, t = T[:, :3, :3], T[:, :3, 3]
-                verts = verts @ R.transpose(1, 2) + t[:, None]
-                cov = R[:, None] @ cov @ R[:, None].transpose(-1, -2)
+                verts = verts.double() @ R.transpose(1, 2) + t[:, None]  # float64: far-away origins
+                cov = R[:, None] @ cov.double() @ R[:, None].transpose(-1, -2)
             std = vertex_std(cov).numpy()
             for j, r in enumerate(chunk):
                 results.append((tid, int(tr["frame_index"][r]), bool(tr["observed"][r]), verts[j].numpy(), std[j]))
     if not results:
         raise GloProError("nothing to export: no track has rows in the chosen frames")
+    out_dir.mkdir(parents=True, exist_ok=True)  # only now that there is something to write
     scale = vmax if vmax else float(np.percentile(np.concatenate([r[4] for r in results]), 99))
     for tid, k, observed, v, std in results:
         write_ply(

@@ -11,7 +11,7 @@ def read_text(path: str | Path, what: str) -> str:
     """The file's text; ``what`` (e.g. "a TUM trajectory") goes into the error messages."""
     path = Path(path)
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8-sig")  # a UTF-8 byte-order mark is not content
     except OSError as e:
         raise GloProError(f"cannot read {what}: {e.strerror}", path) from None
     except UnicodeDecodeError:

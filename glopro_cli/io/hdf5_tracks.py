@@ -16,7 +16,9 @@
                            rad², global_orient_var (T,3) rad², transl_var (T,3) m² (= root's)
     /tracks/<id>/world/    transl (T,3) (SMPL's, world), root (T,3), global_orient (T,4) = q_WH,
                            transl_cov (T,3,3), global_orient_cov (T,3,3) rad² (left perturbation
-                           in W), joints (T,45,3), joints_cov (T,45,3,3)
+                           in W), joints (T,45,3), joints_cov (T,45,3,3); all float64 (a UTM-like
+                           origin needs more than float32's 7 digits). attrs world_origin (3,):
+                           the tracker worked relative to it; world/* and T_WC already include it.
 
 The file is written under ``<name>.partial`` and renamed when complete; every flush leaves a
 readable file, and ``/_resume`` holds what a resumed run needs to continue identically.
@@ -57,13 +59,13 @@ TRACK_FIELDS = {
     "camera/transl": ((3,), np.float32),
     "camera/transl_var": ((3,), np.float32),
     "camera/root": ((3,), np.float32),
-    "world/transl": ((3,), np.float32),
-    "world/root": ((3,), np.float32),
-    "world/transl_cov": ((3, 3), np.float32),
-    "world/global_orient": ((4,), np.float32),
-    "world/global_orient_cov": ((3, 3), np.float32),
-    "world/joints": ((45, 3), np.float32),
-    "world/joints_cov": ((45, 3, 3), np.float32),
+    "world/transl": ((3,), np.float64),
+    "world/root": ((3,), np.float64),
+    "world/transl_cov": ((3, 3), np.float64),
+    "world/global_orient": ((4,), np.float64),
+    "world/global_orient_cov": ((3, 3), np.float64),
+    "world/joints": ((45, 3), np.float64),
+    "world/joints_cov": ((45, 3, 3), np.float64),
 }
 
 
@@ -222,20 +224,45 @@ class TracksWriter:
             self.raw.close()
 
 
-def read_tracks(path: str | Path) -> dict:
-    """The whole file as nested dicts of numpy arrays plus ``attrs``; validates the format."""
+def _need(f, name: str, path: Path):
+    """The group or dataset ``name``, or a one-line error naming what is missing."""
+    if name not in f:
+        raise GloProError(f"the {FORMAT} file lacks /{name}", path)
+    return f[name]
+
+
+def read_tracks(path: str | Path, allow_partial: bool = False) -> dict:
+    """The whole file as nested dicts of numpy arrays plus ``attrs``; validates the format, its
+    version, completeness (``allow_partial`` accepts ``complete = False``) and the schema."""
     path = Path(path)
     try:
         with h5py.File(path, "r") as f:
             if f.attrs.get("format") != FORMAT:
                 raise GloProError(f"not a {FORMAT} file", path)
+            version = f.attrs.get("format_version")
+            if version != FORMAT_VERSION:
+                raise GloProError(f"format_version {version}: this glopro reads version {FORMAT_VERSION}", path)
+            if not allow_partial and not bool(f.attrs.get("complete", False)):
+                raise GloProError("incomplete tracks file (complete = False, an interrupted run): "
+                                  "finish it with glopro track --resume", path)  # fmt: skip
             out = {"attrs": {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}}
-            out["frames"] = {k: f["frames"][k][()] for k in f["frames"]}
+            out["frames"] = {k: _need(f, f"frames/{k}", path)[()] for k in ("timestamp", "T_WC", "pose_valid")}
             tracks = {}
-            for tid in f["tracks"]:
-                g = f["tracks"][tid]
-                tracks[int(tid)] = {field: g[field][()] for field in TRACK_FIELDS}
+            for tid in _need(f, "tracks", path):
+                if not tid.isdigit():
+                    raise GloProError(f"/tracks/{tid}: track names are integers", path)
+                tracks[int(tid)] = {field: _need(f, f"tracks/{tid}/{field}", path)[()] for field in TRACK_FIELDS}
             out["tracks"] = dict(sorted(tracks.items()))
             return out
     except OSError as e:
         raise GloProError(f"not a readable HDF5 file ({e})", path) from None
+
+
+def is_complete_tracks(path: str | Path) -> bool:
+    """Whether ``path`` holds a finished glopro tracks file (format, version and complete = True)."""
+    try:
+        with h5py.File(path, "r") as f:
+            a = f.attrs
+            return a.get("format") == FORMAT and a.get("format_version") == FORMAT_VERSION and bool(a.get("complete", False))
+    except (OSError, ValueError):
+        return False

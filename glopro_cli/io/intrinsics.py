@@ -25,6 +25,9 @@ def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None)
         except json.JSONDecodeError as e:
             raise GloProError("not valid JSON", path, f"line {e.lineno}") from None
         keys = ("fx", "fy", "cx", "cy", "width", "height")
+        if not isinstance(obj, dict):
+            raise GloProError(f"expected a JSON object with {', '.join(keys)}", path)
+        _refuse_unknown_keys(obj, (*keys, "distortion"), path)
         missing = [k for k in keys if k not in obj]
         if missing:
             raise GloProError(f"missing keys {', '.join(missing)} (expected {', '.join(keys)})", path)
@@ -61,6 +64,17 @@ def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None)
             f"intrinsics are for {K.width}x{K.height} but the video is {image_size[0]}x{image_size[1]}", path
         )
     return K
+
+
+def _refuse_unknown_keys(obj: dict, known: tuple[str, ...], path: Path) -> None:
+    """A misspelt key (``distorsion``) would otherwise be ignored without a word."""
+    import difflib
+
+    for k in obj:
+        if k not in known:
+            close = difflib.get_close_matches(str(k), known, n=1)
+            hint = f"did you mean '{close[0]}'?" if close else f"expected only {', '.join(known)}"
+            raise GloProError(f"unknown key '{k}': {hint}", path)
 
 
 def intrinsics_to_dict(K: Intrinsics) -> dict:

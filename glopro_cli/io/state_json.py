@@ -48,7 +48,7 @@ def read_state_json(path: str | Path) -> BodyState:
     """Read one body state; raises GloProError naming the key that is wrong."""
     path = Path(path)
     try:
-        obj = json.loads(path.read_text())
+        obj = json.loads(path.read_text(encoding="utf-8-sig"))
     except OSError as e:
         raise GloProError(f"cannot read state file: {e.strerror}", path) from None
     except (json.JSONDecodeError, UnicodeDecodeError) as e:

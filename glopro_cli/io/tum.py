@@ -89,6 +89,34 @@ def read_tum(path: str | Path) -> Trajectory:
     return Trajectory(np.array(ts), np.stack(poses))
 
 
+# TUM timestamps are seconds; recorders often write nanoseconds or microseconds instead. A pose
+# every ≤ MAX_POSE_STEP seconds is taken as seconds; a median step that reads as 0.1 ms .. 10 s in
+# ns or µs is converted (with a warning); anything else is refused.
+MAX_POSE_STEP = 10.0
+MIN_POSE_STEP = 1e-4
+UNITS = (("nanoseconds", 1e9), ("microseconds", 1e6))
+
+
+def timestamp_unit(traj: Trajectory, video_duration: float, path: str | Path) -> tuple[str, float]:
+    """(unit name, seconds per unit) of the trajectory's timestamps, judged from the median pose
+    step and, where ns and µs both fit, from which makes the trajectory last about as long as
+    the video (``video_duration`` s). Raises GloProError when no unit is plausible."""
+    if len(traj) < 2:
+        return "seconds", 1.0
+    step = float(np.median(np.diff(traj.timestamps)))
+    if step <= MAX_POSE_STEP:
+        return "seconds", 1.0
+    span = float(traj.timestamps[-1] - traj.timestamps[0])
+    fits = [(name, div) for name, div in UNITS if MIN_POSE_STEP <= step / div <= MAX_POSE_STEP]
+    if not fits:
+        raise GloProError(
+            f"timestamps are {step:.6g} apart (median): not seconds, nanoseconds or microseconds "
+            f"for a {video_duration:.3g} s video (expected a pose every {MIN_POSE_STEP:g} .. {MAX_POSE_STEP:g} s)", path
+        )
+    name, div = min(fits, key=lambda f: abs(math.log10(max(span / f[1], 1e-9) / max(video_duration, 1e-9))))
+    return name, 1.0 / div
+
+
 def write_tum(path: str | Path, timestamps: np.ndarray, T_WC: np.ndarray, comment: str = "") -> None:
     from scipy.spatial.transform import Rotation
 

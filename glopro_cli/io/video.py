@@ -39,10 +39,37 @@ def probe(path: str | Path) -> VideoInfo:
             raise GloProError("video has no decodable frame", path, "frame 0")
         h, w = frame.shape[:2]
         fps = cap.get(cv2.CAP_PROP_FPS) or 0.0
+        if avi_header_rate(path) == 0.0:
+            fps = 0.0  # FFmpeg reports its default 25 for an AVI whose header states no rate
         n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     finally:
         cap.release()
     return VideoInfo(path, w, h, float(fps), n)
+
+
+def avi_header_rate(path: str | Path) -> float | None:
+    """The frame rate an AVI's headers state (the first video stream's dwRate/dwScale, else
+    the main header's dwMicroSecPerFrame): 0.0 when they state none, None for other formats."""
+    import struct
+
+    with open(path, "rb") as fh:
+        head = fh.read(1 << 16)
+    if len(head) < 12 or head[:4] != b"RIFF" or head[8:12] != b"AVI ":
+        return None
+    i = head.find(b"strh")
+    while 0 <= i <= len(head) - 36:
+        if head[i + 8 : i + 12] == b"vids":
+            scale, rate = struct.unpack_from("<II", head, i + 28)
+            if scale and rate:
+                return rate / scale
+            break
+        i = head.find(b"strh", i + 4)
+    j = head.find(b"avih")
+    if 0 <= j <= len(head) - 12:
+        (usec,) = struct.unpack_from("<I", head, j + 8)
+        if usec:
+            return 1e6 / usec
+    return 0.0
 
 
 def frames(path: str | Path, start: int = 0, prefetch: int = 8) -> Iterator[tuple[int, float | None, np.ndarray]]:

@@ -30,7 +30,7 @@ from ..io.fingerprints import differences, fingerprints
 from ..io.hdf5_tracks import TracksWriter, partial_path
 from ..io.outputs import claim_output
 from ..io.intrinsics import intrinsics_to_dict, read_intrinsics
-from ..io.tum import read_tum
+from ..io.tum import Trajectory, read_tum, timestamp_unit
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import load_checkpoint
 from ..paths import weights_dir
@@ -64,8 +64,23 @@ def default_weights(kind: str) -> Path:
     return weights_dir() / f"glopro_{kind}.pt"
 
 
-def frame_poses(opts: TrackOptions, poses: Path | None, n_frames: int, fps: float):
-    """Timestamps (F,), T_WC (F,4,4) with NaN where unknown, validity (F,)."""
+def check_numbers(opts: TrackOptions) -> None:
+    """Refuse the numeric options that would silently give wrong clocks (inf freezes the
+    camera, NaN stores NaN timestamps, 0 used to mean "the container's")."""
+    import math
+
+    if opts.fps is not None and not (math.isfinite(opts.fps) and opts.fps > 0):
+        raise GloProError(f"--fps must be a positive, finite number of frames per second, got {opts.fps}")
+    for flag, v in (("--start-time", opts.start_time), ("--time-offset", opts.time_offset)):
+        if v is not None and not math.isfinite(v):
+            raise GloProError(f"{flag} must be a finite number of seconds, got {v}")
+    if not (math.isfinite(opts.pose_tolerance) and opts.pose_tolerance >= 0):
+        raise GloProError(f"--pose-tolerance must be a finite number of seconds >= 0, got {opts.pose_tolerance}")
+
+
+def frame_poses(opts: TrackOptions, poses: Path | None, n_frames: int, fps: float, log=lambda m: None):
+    """Timestamps (F,), T_WC (F,4,4) with NaN where unknown, validity (F,). Trajectory
+    timestamps in nanoseconds or microseconds are converted to seconds (``log`` warns)."""
     if poses is None:
         if not opts.static_camera:
             raise GloProError("no camera trajectory: pass --poses traj.txt, or --static-camera for a fixed camera")
@@ -73,34 +88,57 @@ def frame_poses(opts: TrackOptions, poses: Path | None, n_frames: int, fps: floa
         ts = t0 + opts.time_offset + np.arange(n_frames) / fps
         return ts, np.broadcast_to(np.eye(4), (n_frames, 4, 4)).copy(), np.ones(n_frames, bool)
     traj = read_tum(poses)
+    unit, to_seconds = timestamp_unit(traj, n_frames / fps, poses)
+    if to_seconds != 1.0:
+        log(f"warning: {poses}: the timestamps are in {unit}, not seconds (pose steps of "
+            f"{np.median(np.diff(traj.timestamps)):.4g}): converted to seconds")  # fmt: skip
+        traj = Trajectory(traj.timestamps * to_seconds, traj.T_WC)
     t0 = traj.timestamps[0] if opts.start_time is None else opts.start_time
     ts = t0 + opts.time_offset + np.arange(n_frames) / fps
     T, valid = traj.at(ts, opts.pose_tolerance)
     return ts, T, valid
 
 
-def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndarray) -> dict[str, np.ndarray]:
+def world_origin(T_WC: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(3,) the first valid camera position: the tracker (float32) sees poses relative to it, so
+    a UTM-like or 1e9 m trajectory keeps millimetre precision; outputs add it back (float64)."""
+    ok = np.nonzero(valid)[0]
+    return T_WC[ok[0], :3, 3].astype(np.float64).copy() if len(ok) else np.zeros(3)
+
+
+def relative_to(T_WC: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """T_WC (4,4) with ``origin`` subtracted from its translation (the tracker's world frame)."""
+    T = np.array(T_WC, np.float64)
+    T[:3, 3] -= origin
+    return T
+
+
+def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndarray,
+                   origin: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
     """HDF5 fields (R, ...) of result rows: camera-frame state and variances, world-frame root
-    with full covariances, and the 45 joints in the world with their 3×3 covariances."""
+    with full covariances, and the 45 joints in the world with their 3×3 covariances. Rows carry
+    T_WC relative to ``origin`` (3,); world values are computed in float64 with it added back."""
     g = BodyGaussian.cat([r.posterior for r in rows]).map(lambda a: a.float())
     m, var = g.mean, g.var
-    T = torch.as_tensor(np.stack([r.T_WC for r in rows]), dtype=torch.float32)
+    T = torch.as_tensor(np.stack([r.T_WC for r in rows]), dtype=torch.float64)
     bad = ~torch.isfinite(T).all(-1).all(-1)
-    T = torch.where(bad[:, None, None], torch.eye(4), T)
-    Rw, tw = T[:, :3, :3], T[:, :3, 3]
+    T = torch.where(bad[:, None, None], torch.eye(4, dtype=torch.float64), T)
+    Rw = T[:, :3, :3]
+    tw = T[:, :3, 3] + torch.as_tensor(np.zeros(3) if origin is None else origin, dtype=torch.float64)
     tens = body.tensors(torch.float32)
     J0 = tens["J_template"][0] + m.betas @ tens["dJ_dbetas"][0].T
     j_mean, j_cov = propagate_joints(body, m, var)
-    root_W = (Rw @ m.r_CH[..., None])[..., 0] + tw
+    d = lambda a: a.double()  # noqa: E731
+    root_W = (Rw @ d(m.r_CH)[..., None])[..., 0] + tw
     parts = {k: v.numpy() for k, v in split_err(var).items()}  # betas (R,10), theta (R,23,3), r_CH, q_CH
     world = {
         "world/root": root_W,
-        "world/transl": root_W - J0,
-        "world/transl_cov": Rw @ torch.diag_embed(var[:, ErrSlices.r_CH]) @ Rw.transpose(1, 2),
-        "world/global_orient": quat_product(rotmat_to_quat(Rw), m.q_CH),
-        "world/global_orient_cov": Rw @ torch.diag_embed(var[:, ErrSlices.q_CH]) @ Rw.transpose(1, 2),
-        "world/joints": j_mean @ Rw.transpose(1, 2) + tw[:, None],
-        "world/joints_cov": Rw[:, None] @ j_cov @ Rw[:, None].transpose(-1, -2),
+        "world/transl": root_W - d(J0),
+        "world/transl_cov": Rw @ torch.diag_embed(d(var[:, ErrSlices.r_CH])) @ Rw.transpose(1, 2),
+        "world/global_orient": quat_product(rotmat_to_quat(Rw), d(m.q_CH)),
+        "world/global_orient_cov": Rw @ torch.diag_embed(d(var[:, ErrSlices.q_CH])) @ Rw.transpose(1, 2),
+        "world/joints": d(j_mean) @ Rw.transpose(1, 2) + tw[:, None],
+        "world/joints_cov": Rw[:, None] @ d(j_cov) @ Rw[:, None].transpose(-1, -2),
     }
     out = {k: val.numpy().copy() for k, val in world.items()}
     for k in out:  # frames without a camera pose have no world-frame values
@@ -144,11 +182,36 @@ class _Interrupt:
             signal.signal(s, h)
 
 
-def _detection_source(opts: TrackOptions):
+def strongest(dets: list, max_people: int) -> list:
+    """At most ``max_people`` detections, the highest-scoring (every box source, JSON included)."""
+    if len(dets) <= max_people:
+        return dets
+    return sorted(dets, key=lambda d: -d.score)[:max_people]
+
+
+def check_device(device: str) -> None:
+    """--device names a device this machine has (else the checkpoint load fails confusingly)."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError):
+        raise GloProError(f"--device {device!r}: expected cpu, cuda or cuda:N") from None
+    if dev.type not in ("cpu", "cuda"):
+        raise GloProError(f"--device {device!r}: expected cpu, cuda or cuda:N")
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise GloProError(f"--device {device}: there is no CUDA device on this machine (use --device cpu)")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise GloProError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+
+
+def _detection_source(opts: TrackOptions, info=None):
     if opts.detections:
         from ..detect.sources import DetectionsJsonSource
 
-        return DetectionsJsonSource(opts.detections)
+        src = DetectionsJsonSource(opts.detections)
+        if info is not None:
+            src.check_video(info.width, info.height, info.frame_count)
+        return src
     from ..detect.sources import BlazePoseSource
 
     return BlazePoseSource(tiles=opts.tiles, max_people=opts.max_people)
@@ -235,27 +298,30 @@ def _run_track(
     log: Callable[[str], None],
 ) -> dict:
     torch.set_num_threads(max(1, opts.threads))
+    check_numbers(opts)
     info = video_io.probe(video)
-    fps = opts.fps or info.fps
-    if not fps or fps <= 0:
+    fps = opts.fps if opts.fps is not None else info.fps
+    if not fps or not np.isfinite(fps) or fps <= 0:
         raise GloProError("the video does not state its frame rate; pass --fps", video)
     K = read_intrinsics(intrinsics, (info.width, info.height))
     n_expected = info.frame_count if info.frame_count > 0 else 0
-    ts, T_WC, pose_valid = frame_poses(opts, poses, max(n_expected, 1), fps)
+    ts, T_WC, pose_valid = frame_poses(opts, poses, max(n_expected, 1), fps, log)
+    origin = world_origin(T_WC, pose_valid)
     if poses is not None and not pose_valid.all():
         log(f"warning: {int((~pose_valid).sum())} of {len(pose_valid)} frames lie outside the trajectory "
             f"(beyond {opts.pose_tolerance} s): they are tracked in the camera frame and flagged")  # fmt: skip
+    source = _detection_source(opts, info)
+    check_device(opts.device)
     body = load_body_model(opts.body_model)
     weights = Path(opts.weights) if opts.weights else default_weights(opts.image_model)
     model, _ = load_checkpoint(weights, map_location=opts.device)
     if model.cfg.image.kind != opts.image_model:
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
     tracker = Tracker(model, body, K, TrackerConfig(max_age=opts.max_age, min_hits=opts.min_hits))
-    source = _detection_source(opts)
     meta = {
         "intrinsics": intrinsics_to_dict(K), "fps": fps, "video": str(video), "video_width": info.width,
         "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,
-        "weights": weights.name, "weights_sha256": sha256_of(weights),
+        "weights": weights.name, "weights_sha256": sha256_of(weights), "world_origin": origin.tolist(),
         "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": dataclasses.asdict(tracker.cfg)},
         "inputs": fingerprints(_input_files(video, intrinsics, poses, opts)),
     }  # fmt: skip
@@ -281,7 +347,7 @@ def _run_track(
 
     def flush(upto: int) -> None:
         for tid, rows in sorted(pending.items()):
-            writer.add_rows(tid, rows_to_fields(body, rows, ts))
+            writer.add_rows(tid, rows_to_fields(body, rows, ts, origin))
         pending.clear()
         if frames_buf:
             idx = np.array(frames_buf)
@@ -300,8 +366,9 @@ def _run_track(
                     T_WC, pose_valid = T2, v2
                 if k % opts.flush_every == 0 and hasattr(source, "reset"):
                     source.reset()  # the same detector state at every flush, so resumed runs match
-                dets = source(k, image)
-                for tid, row in tracker.step(k, dets, T_WC[k] if pose_valid[k] else None, image):
+                dets = strongest(source(k, image), opts.max_people)
+                T_k = relative_to(T_WC[k], origin) if pose_valid[k] else None
+                for tid, row in tracker.step(k, dets, T_k, image):
                     pending.setdefault(tid, []).append(row)
                     stats["observed" if row.observed else "predicted"] += 1
                 frames_buf.append(k)
@@ -348,31 +415,68 @@ def _run_track(
     }
 
 
-def read_manifest(path: Path) -> list[dict]:
-    """A CSV of jobs: columns ``video``, ``poses`` (may be empty: static camera), ``intrinsics``,
-    ``output``; relative paths are relative to the manifest's folder."""
+MANIFEST_COLUMNS = ("video", "poses", "intrinsics", "output")
+STATIC = "static"  # the poses cell that asks for a fixed camera (T_WC = I)
+
+
+def read_manifest(path: Path, static_camera: bool = False) -> list[dict]:
+    """A CSV of jobs with exactly the columns ``video, poses, intrinsics, output``; relative
+    paths are relative to the manifest's folder. ``poses`` is a TUM file, or ``static`` for a
+    fixed camera (an empty cell means static only with ``static_camera``, i.e. --static-camera).
+
+    The header is checked up front (GloProError); each row becomes a job, or a dict with
+    ``line`` and ``error`` when the row itself is bad, so that one bad row stops no other."""
     import csv
+    import difflib
 
     path = Path(path)
     try:
-        with open(path, newline="") as fh:
-            rows = list(csv.DictReader(fh))
+        with open(path, newline="", encoding="utf-8-sig") as fh:  # utf-8-sig: a BOM is not a column name
+            reader = csv.DictReader(fh)
+            rows = []
+            for r in reader:
+                rows.append((reader.line_num, r))
+            header = reader.fieldnames or []
     except OSError as e:
         raise GloProError(f"cannot read manifest: {e.strerror}", path) from None
-    need = {"video", "intrinsics", "output"}
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise GloProError(f"not a CSV text file ({type(e).__name__})", path) from None
+    names = [h.strip() for h in header]
+    for h in names:
+        if h not in MANIFEST_COLUMNS:
+            close = difflib.get_close_matches(h, MANIFEST_COLUMNS, n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise GloProError(f"unknown column '{h}': {hint}(expected {', '.join(MANIFEST_COLUMNS)})", path, "line 1")
+    missing = [c for c in MANIFEST_COLUMNS if c not in names]
+    if missing or len(set(names)) != len(names):
+        what = f"lacks the columns {', '.join(missing)}" if missing else "repeats a column"
+        raise GloProError(f"the header {what} (expected {', '.join(MANIFEST_COLUMNS)})", path, "line 1")
     if not rows:
         raise GloProError("the manifest has no rows", path)
-    missing = need - set(rows[0])
-    if missing:
-        raise GloProError(f"manifest lacks the columns {', '.join(sorted(missing))} (expected video, poses, intrinsics, output)", path)
     base = path.parent
+    res = lambda p: Path(p) if Path(p).is_absolute() else base / p  # noqa: E731
     out = []
-    for i, r in enumerate(rows, 2):
-        if not r.get("video") or not r.get("intrinsics") or not r.get("output"):
-            raise GloProError("empty video, intrinsics or output", path, f"line {i}")
-        res = lambda p: (base / p) if p and not Path(p).is_absolute() else (Path(p) if p else None)  # noqa: E731
-        out.append({"video": res(r["video"]), "poses": res(r.get("poses", "")), "intrinsics": res(r["intrinsics"]),
-                    "output": Path(r["output"]), "line": i})  # fmt: skip
+    for line, raw in rows:
+        r = {k.strip(): (v.strip() if isinstance(v, str) else v) for k, v in raw.items() if k is not None}
+        if None in raw:
+            out.append({"line": line, "error": f"{len(header) + len(raw[None])} cells, but the header has {len(header)} columns"})
+            continue
+        if any(r[c] is None for c in MANIFEST_COLUMNS):
+            out.append({"line": line, "error": f"fewer cells than the header's {len(header)} columns"})
+            continue
+        empty = [c for c in ("video", "intrinsics", "output") if not r[c]]
+        if empty:
+            out.append({"line": line, "error": f"empty {', '.join(empty)}"})
+            continue
+        if r["poses"].lower() == STATIC or (not r["poses"] and static_camera):
+            poses = None
+        elif not r["poses"]:
+            out.append({"line": line, "error": f"empty poses: give a TUM trajectory, or '{STATIC}' for a fixed camera"})
+            continue
+        else:
+            poses = res(r["poses"])
+        out.append({"video": res(r["video"]), "poses": poses, "intrinsics": res(r["intrinsics"]),
+                    "output": Path(r["output"]), "line": line})  # fmt: skip
     return out
 
 
@@ -387,20 +491,51 @@ def parse_shard(value: str) -> tuple[int, int]:
 
 
 def run_manifest(manifest: Path, out_dir: Path, shard: str, opts: TrackOptions, log=lambda m: None) -> list[dict]:
-    """The manifest's rows of shard i/n (row index mod n == i), skipping outputs already
-    complete; no coordinator, so SLURM arrays or GNU parallel split the work."""
+    """The manifest's rows of shard i/n (row index mod n == i), skipping outputs that already
+    hold a complete tracks file; no coordinator, so SLURM arrays or GNU parallel split the work.
+
+    Two rows writing one output are refused before any work. A bad row (or one whose run fails
+    with a GloProError) is logged with its line number and the other rows go on; its result is
+    ``{"line", "error"}``, and the caller exits non-zero when any row failed."""
+    from ..io.hdf5_tracks import is_complete_tracks
+
     i, n = parse_shard(shard)
-    jobs = [j for k, j in enumerate(read_manifest(manifest)) if k % n == i]
+    manifest = Path(manifest)
+    rows = read_manifest(manifest, static_camera=opts.static_camera)
+    seen: dict[Path, int] = {}
+    for j in rows:  # over all shards: every shard must agree on who writes what
+        if "error" in j:
+            continue
+        key = (j["output"] if j["output"].is_absolute() else out_dir / j["output"]).resolve()
+        if key in seen:
+            raise GloProError(f"lines {seen[key]} and {j['line']} both write {j['output']}: each row needs its own output", manifest)
+        seen[key] = j["line"]
+    jobs = [j for k, j in enumerate(rows) if k % n == i]
     out_dir.mkdir(parents=True, exist_ok=True)
     results = []
+
+    def fail(j: dict, message: str) -> None:
+        log(f"error: {manifest}:line {j['line']}: {message}")
+        results.append({"line": j["line"], "error": message})
+
     for j in jobs:
-        out = j["output"] if j["output"].is_absolute() else out_dir / j["output"]
-        if out.is_file():
-            log(f"skip {out} (done)")
-            results.append({"output": str(out), "skipped": True})
+        if "error" in j:
+            fail(j, j["error"])
             continue
-        o = dataclasses.replace(opts, static_camera=opts.static_camera or j["poses"] is None,
-                                resume=partial_path(out).is_file())  # fmt: skip
-        log(f"{j['video']} -> {out}")
-        results.append(run_track(j["video"], out, j["intrinsics"], j["poses"], o, log=log))
+        out = j["output"] if j["output"].is_absolute() else out_dir / j["output"]
+        if is_complete_tracks(out):
+            log(f"skip {out} (done)")
+            results.append({"output": str(out), "skipped": True, "line": j["line"]})
+            continue
+        if out.exists() and not getattr(opts, "overwrite", False):
+            fail(j, f"{out} exists and is not a complete glopro tracks file (not replaced: remove it or choose another output)")
+            continue
+        o = dataclasses.replace(opts, static_camera=j["poses"] is None, resume=partial_path(out).is_file())
+        log(f"line {j['line']}: {j['video']} -> {out}")
+        try:
+            results.append({**run_track(j["video"], out, j["intrinsics"], j["poses"], o, log=log), "line": j["line"]})
+        except GloProInterrupted:
+            raise
+        except GloProError as e:
+            fail(j, str(e))
     return results
