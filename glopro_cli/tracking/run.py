@@ -246,6 +246,10 @@ def _input_files(video, intrinsics, poses, opts: TrackOptions) -> dict[str, Path
 _NOT_RESUMED = ("resume", "overwrite", "weights", "body_model", "detections")
 
 
+_ROLE_NAMES = {"video": "the video", "poses": "the poses file", "intrinsics": "the intrinsics file",
+               "detections": "the detections JSON", "weights": "the weights", "body_model": "the body model"}
+
+
 def _resumable_config(config: dict) -> dict:
     track = {k: v for k, v in config.get("track", {}).items() if k not in _NOT_RESUMED}
     return json.loads(json.dumps({**config, "track": track}))
@@ -257,10 +261,12 @@ def check_resumable(attrs, inputs: dict, config: dict, partial: Path) -> None:
     if "inputs" not in attrs:
         raise GloProError(f"the partial file records no input fingerprints (an older glopro made it): {hint}", partial)
     recorded = json.loads(attrs["inputs"])
-    diff = differences(recorded, inputs)
+    diff = [_ROLE_NAMES.get(r, r) for r in differences(recorded, inputs)]
     if diff:
-        raise GloProError(f"cannot resume: the {', '.join(diff)} differ{'s' if len(diff) == 1 else ''} from the "
-                          f"one{'s' if len(diff) > 1 else ''} this partial file was made from: {hint}", partial)  # fmt: skip
+        what = diff[0] if len(diff) == 1 else ", ".join(diff[:-1]) + " and " + diff[-1]
+        one = len(diff) == 1
+        raise GloProError(f"cannot resume: {what} differ{'s' if one else ''} from the one{'' if one else 's'} "
+                          f"this partial file was made from: {hint}", partial)  # fmt: skip
     old, new = _flat(_resumable_config(json.loads(attrs["config"]))), _flat(_resumable_config(config))
     keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
     if keys:

@@ -166,7 +166,7 @@ def test_resume_refuses_other_poses(clip, tmp_path, monkeypatch):
     lines = (clip / "traj.txt").read_text().splitlines()
     traj.write_text("\n".join(lines[:-1]) + "\n")  # one pose less
     opts.resume = True
-    with pytest.raises(GloProError, match="the poses differs from the one this partial file was made from"):
+    with pytest.raises(GloProError, match="cannot resume: the poses file differs from the one this partial file was made from"):
         run_track(clip / "video.mp4", out, clip / "intrinsics.json", traj, opts)
 
 
@@ -184,7 +184,7 @@ def test_resume_refuses_another_video_and_detections(clip, tmp_path, monkeypatch
     dets.write_text((clip / "dets.json").read_text() + "\n")
     opts.resume = True
     opts.detections = str(dets)
-    with pytest.raises(GloProError, match="the detections, video differ from the ones"):
+    with pytest.raises(GloProError, match="cannot resume: the detections JSON and the video differ from the ones"):
         run_track(video, out, clip / "intrinsics.json", clip / "traj.txt", opts)
 
 
