@@ -74,7 +74,7 @@ def _refuse_unknown_keys(obj: dict, known: tuple[str, ...], path: Path) -> None:
         if k not in known:
             close = difflib.get_close_matches(str(k), known, n=1)
             hint = f"did you mean '{close[0]}'?" if close else f"expected only {', '.join(known)}"
-            raise GloProError(f"unknown key '{k}': {hint}", path)
+            raise GloProError(f"unknown key {str(k)!r}: {hint}", path)
 
 
 def intrinsics_to_dict(K: Intrinsics) -> dict:

@@ -452,7 +452,7 @@ def read_manifest(path: Path, static_camera: bool = False) -> list[dict]:
         if h not in MANIFEST_COLUMNS:
             close = difflib.get_close_matches(h, MANIFEST_COLUMNS, n=1)
             hint = f"did you mean '{close[0]}'? " if close else ""
-            raise GloProError(f"unknown column '{h}': {hint}(expected {', '.join(MANIFEST_COLUMNS)})", path, "line 1")
+            raise GloProError(f"unknown column {h!r}: {hint}(expected {', '.join(MANIFEST_COLUMNS)})", path, "line 1")
     missing = [c for c in MANIFEST_COLUMNS if c not in names]
     if missing or len(set(names)) != len(names):
         what = f"lacks the columns {', '.join(missing)}" if missing else "repeats a column"
