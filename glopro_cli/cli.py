@@ -153,22 +153,6 @@ def synth(
         typer.echo(json.dumps(s))
 
 
-def _parse_set(items: list[str]) -> dict:
-    """--set key=value (TOML value syntax; bare words are strings)."""
-    import tomllib
-
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise typer.BadParameter(f"expected key=value, got {item!r}", param_hint="--set")
-        k, v = item.split("=", 1)
-        try:
-            out[k.strip()] = tomllib.loads(f"x = {v}")["x"]
-        except tomllib.TOMLDecodeError:
-            out[k.strip()] = v
-    return out
-
-
 @app.command("train")
 def train_cmd(
     config: Path = typer.Option(Path("configs/default.toml"), "--config", "-c", help="Training config (TOML)."),
@@ -176,12 +160,15 @@ def train_cmd(
     dataset: str = typer.Option("synth", "--dataset", help="synth | 3dpw (the layout is the same)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
     prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build a cache: landmarks | detector | gt observations, or crops (hmr)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 (repeatable)."),
+    set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 or --set model.motion.history=8 (repeatable)."),
+    print_config: bool = typer.Option(False, "--print-config", help="Print the resolved config as JSON on stdout and exit."),
 ):
     """Train GloPro's models stage by stage (checkpoints, CSV log, resume with --set resume=true)."""
     from .train.trainer import TrainConfig, train
 
-    overrides = _parse_set(set_)
+    from .config import parse_overrides
+
+    overrides = parse_overrides(set_)
     if stage:
         overrides["stage"] = stage
     if root is not None:
@@ -189,6 +176,9 @@ def train_cmd(
     if dataset == "3dpw" and root is None:
         raise typer.BadParameter("--dataset 3dpw needs --root /path/to/3DPW", param_hint="--root")
     cfg = TrainConfig.from_toml(config, overrides)
+    if print_config:
+        typer.echo(json.dumps(cfg.to_dict()))
+        return
     if prepare:
         from .data.caches import ensure_crops, ensure_observations
 
@@ -343,7 +333,7 @@ def track_cmd(
     detections: Optional[Path] = typer.Option(None, "--detections", help="Detections JSON (skips the detector)."),
     tiles: str = typer.Option("auto", "--tiles", help="Detector tiling: auto | off | N."),
     max_people: int = typer.Option(8, "--max-people", min=1, help="Most people per frame."),
-    max_age: int = typer.Option(45, "--max-age", min=0, help="Frames a lost person is predicted before the track ends."),
+    max_age: Optional[int] = typer.Option(None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
     overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),

@@ -5,6 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def one_line(text: str) -> str:
+    """``text`` with line breaks and other control characters escaped, so a message that quotes
+    user input (a key, a file name) stays one line on stderr."""
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+
+
 class GloProError(Exception):
     """A user-facing error: the message names the file, the line or frame, and what was expected.
 
@@ -19,7 +25,7 @@ class GloProError(Exception):
         prefix = ""
         if self.path is not None:
             prefix = self.path + (f":{where}" if where else "") + ": "
-        super().__init__(prefix + message)
+        super().__init__(one_line(prefix + message))
 
 
 class GloProInterrupted(GloProError):

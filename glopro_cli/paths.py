@@ -15,6 +15,13 @@ def weights_dir() -> Path:
     return Path(__file__).resolve().parent.parent / "weights"
 
 
+def weights_file(image_model: str, variant: str = "full", folder: Path | None = None) -> Path:
+    """The shipped checkpoint of an image model and variant: ``glopro_<image_model>.pt`` for the
+    full model, ``glopro_<image_model>_<variant>.pt`` for an ablation."""
+    name = f"glopro_{image_model}.pt" if variant == "full" else f"glopro_{image_model}_{variant}.pt"
+    return (folder or weights_dir()) / name
+
+
 def cache_dir() -> Path:
     """User cache for fetched third-party models (`GLOPRO_CACHE` overrides)."""
     env = os.environ.get("GLOPRO_CACHE")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from glopro_cli.models.glopro import load_checkpoint, save_checkpoint
+from glopro_cli.models.checkpoint import load_checkpoint, save_checkpoint
 
 
 def main() -> None:

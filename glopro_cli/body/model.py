@@ -17,7 +17,7 @@ import torch
 
 from ..errors import GloProError
 from ..paths import sha256_of, weights_dir
-from .joints import SMPL_EXTRA_JOINT_VERTEX_IDS, SMPL_PARENTS
+from .joints import N_SMPL_JOINTS, SMPL_EXTRA_JOINT_VERTEX_IDS, SMPL_PARENTS
 from .restricted_pickle import load_restricted
 from .state import N_BETAS
 
@@ -62,14 +62,14 @@ class BodyModel:
         key = (dtype, str(device))
         if key not in self._torch:
             t = lambda a: torch.as_tensor(a, dtype=dtype, device=device)  # noqa: E731
-            sub = np.zeros((24, 24))
-            for k in range(24):
+            sub = np.zeros((N_SMPL_JOINTS, N_SMPL_JOINTS))
+            for k in range(N_SMPL_JOINTS):
                 j = k
                 while j >= 0:
                     sub[j, k] = 1.0
                     j = int(self.parents[j])
-            depth = np.zeros(24, dtype=np.int64)
-            for k in range(1, 24):
+            depth = np.zeros(N_SMPL_JOINTS, dtype=np.int64)
+            for k in range(1, N_SMPL_JOINTS):
                 depth[k] = depth[self.parents[k]] + 1
             levels = [np.nonzero(depth == d)[0] for d in range(1, depth.max() + 1)]
             self._torch[key] = {
@@ -97,8 +97,8 @@ class BodyModel:
             "sha256": self.sha256,
             "vertices": int(self.n_vertices),
             "faces": int(self.faces.shape[0]),
-            "joints": 24 + int(len(self.extra_vertex_ids)),
-            "kinematic_joints": 24,
+            "joints": N_SMPL_JOINTS + int(len(self.extra_vertex_ids)),
+            "kinematic_joints": N_SMPL_JOINTS,
             "betas": int(self.shapedirs.shape[-1]),
             "pose_blend_shapes": self.posedirs is not None,
         }
@@ -166,9 +166,9 @@ def load_body_model(path: str | Path | None = None) -> BodyModel:
         faces = np.asarray(raw["f"]).astype(np.int64)
         if v_template.shape != (V, 3):
             raise ValueError(f"v_template must be (V, 3), got {v_template.shape}")
-        if J_regressor.shape != (24, V):
+        if J_regressor.shape != (N_SMPL_JOINTS, V):
             raise ValueError(f"J_regressor must be (24, {V}), got {J_regressor.shape}")
-        if weights.shape != (V, 24):
+        if weights.shape != (V, N_SMPL_JOINTS):
             raise ValueError(f"weights must be ({V}, 24), got {weights.shape}")
         if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= V:
             raise ValueError("faces must be (F, 3) vertex indices")
@@ -201,3 +201,21 @@ def load_body_model(path: str | Path | None = None) -> BodyModel:
         name=path.name,
         sha256=sha256_of(path),
     )
+
+
+GENDERED_FILES = {"m": "SMPL_MALE", "f": "SMPL_FEMALE", "n": "SMPL_NEUTRAL"}  # 3DPW's genders
+
+
+def load_gendered_models(folder: str | Path) -> dict[str, BodyModel]:
+    """The body models of real 3DPW's ground truth by gender ('m', 'f', 'n'), from the official
+    ``SMPL_{MALE,FEMALE,NEUTRAL}.pkl`` (or ``.npz``) files in ``folder``; at least one must exist."""
+    folder = Path(folder)
+    out = {}
+    for g, stem in GENDERED_FILES.items():
+        for ext in (".pkl", ".npz"):
+            if (folder / f"{stem}{ext}").is_file():
+                out[g] = load_body_model(folder / f"{stem}{ext}")
+                break
+    if not out:
+        raise GloProError("expected SMPL_MALE / SMPL_FEMALE / SMPL_NEUTRAL (.pkl or .npz) here", folder)
+    return out

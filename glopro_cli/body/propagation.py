@@ -30,6 +30,7 @@ import torch
 
 from ..geometry.camera import project_gaussian
 from ..geometry.rotations import skew
+from .joints import N_SMPL_JOINTS
 from .lbs import Chain, pose_blend, pose_chain, joints45, skin
 from .model import BodyModel
 from .state import ERR_DIM, BodyState, ErrSlices, split_err
@@ -58,7 +59,7 @@ class Points:
 def joint_points(model: BodyModel, chain: Chain) -> Points:
     """The 24 kinematic joints as points: weight 1 on their own joint, rest position J_k."""
     m = model.tensors(chain.t.dtype, chain.t.device)
-    eye = torch.eye(24, dtype=chain.t.dtype, device=chain.t.device)
+    eye = torch.eye(N_SMPL_JOINTS, dtype=chain.t.dtype, device=chain.t.device)
     return Points(eye, chain.J_rest, m["dJ_dbetas"], None)
 
 
@@ -74,7 +75,7 @@ def vertex_points(model: BodyModel, chain: Chain, ids: torch.Tensor | None = Non
 def joints45_points(model: BodyModel, chain: Chain) -> Points:
     m = model.tensors(chain.t.dtype, chain.t.device)
     a, b = joint_points(model, chain), vertex_points(model, chain, m["extra_vertex_ids"])
-    Pd = None if b.posedirs is None else torch.cat([b.posedirs.new_zeros(24, 3, 207), b.posedirs])
+    Pd = None if b.posedirs is None else torch.cat([b.posedirs.new_zeros(N_SMPL_JOINTS, 3, 207), b.posedirs])
     return Points(
         torch.cat([a.W, b.W]), torch.cat([a.v_rest, b.v_rest], 1), torch.cat([a.dv_dbetas, b.dv_dbetas]), Pd
     )

@@ -28,6 +28,8 @@ from ..geometry.rotations import (
     quat_canonical,
     quat_identity,
     quat_normalize,
+    quat_product,
+    rotmat_to_quat,
     quat_to_rotvec,
 )
 
@@ -56,6 +58,7 @@ class ErrSlices:
     q_CH = slice(82, 85)
 
 
+STATE_FIELDS = ("betas", "theta", "r_CH", "q_CH")  # BodyState's fields, in the layout's order
 ERR_PART_SHAPES = {"betas": (10,), "theta": (23, 3), "r_CH": (3,), "q_CH": (3,)}
 
 
@@ -144,6 +147,26 @@ class BodyState:
     def map(self, fn) -> "BodyState":
         """Apply ``fn`` to every tensor (indexing, .to(), detach ...)."""
         return BodyState(fn(self.betas), fn(self.theta), fn(self.r_CH), fn(self.q_CH))
+
+    def transformed(self, T_AB: torch.Tensor) -> "BodyState":
+        """The root pose moved from frame B to frame A (T_AB (..., 4, 4)): ``r_A = R r_B + t``,
+        ``q_A = q(R) ⊗ q_B``; shape and posture are frame-free."""
+        R, t = T_AB[..., :3, :3], T_AB[..., :3, 3]
+        return BodyState(self.betas, self.theta, (R @ self.r_CH[..., None])[..., 0] + t, quat_product(rotmat_to_quat(R), self.q_CH))
+
+    @staticmethod
+    def cat(states: list["BodyState"]) -> "BodyState":
+        """Batches joined along the first axis."""
+        return BodyState(*(torch.cat([getattr(s, f) for s in states]) for f in STATE_FIELDS))
+
+    @staticmethod
+    def where(mask: torch.Tensor, a: "BodyState", b: "BodyState") -> "BodyState":
+        """Row-wise ``a`` where ``mask`` (B,) else ``b``."""
+
+        def pick(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+            return torch.where(mask.view(-1, *([1] * (x.dim() - 1))), x, y)
+
+        return BodyState(*(pick(getattr(a, f), getattr(b, f)) for f in STATE_FIELDS))
 
 
 def split_err(dxi: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -23,7 +23,8 @@ import torch
 from ..body.state import BodyState
 from ..errors import GloProError
 from ..io.atomic import atomic_path
-from ..data.keypoints import OPENPOSE18_TO_BLAZEPOSE33
+from ..keypoints import OPENPOSE18_TO_BLAZEPOSE33
+from ..detect.nms import iou as box_iou
 from ..io.threedpw import Sequence3DPW, read_3dpw
 from ..models.image import ImageInput
 from ..geometry.camera import Intrinsics
@@ -124,7 +125,7 @@ def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
             if not gt[i][1][k]:
                 continue
             for d, det in enumerate(dets):
-                pairs.append((box_iou(gt[i][0][k], det.bbox), i, d))
+                pairs.append((float(box_iou(gt[i][0][k], det.bbox)[0, 0]), i, d))
         used_p, used_d = set(), set()
         for iou, i, d in sorted(pairs, reverse=True):
             if iou < 0.3 or i in used_p or d in used_d:
@@ -140,14 +141,6 @@ def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
         if progress:
             progress(1)
     return out
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return float(inter / union) if union > 0 else 0.0
 
 
 def gt_roi(poses2d_k: np.ndarray, min_conf: float = 0.3):

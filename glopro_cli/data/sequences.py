@@ -12,7 +12,7 @@ import torch
 from ..body.model import BodyModel
 from ..body.state import BodyState
 from ..geometry.camera import Intrinsics
-from ..geometry.rotations import quat_product, rotmat_to_quat, rotvec_to_quat
+from ..geometry.rotations import rotvec_to_quat
 from ..io.threedpw import Sequence3DPW, read_3dpw
 
 
@@ -56,13 +56,7 @@ def world_states(seq: Sequence3DPW, body: BodyModel, i: int) -> BodyState:
 
 def to_camera(state_W: BodyState, T_CW: torch.Tensor) -> BodyState:
     """Root pose from W into C_k per frame (T_CW (N,4,4))."""
-    R, t = T_CW[:, :3, :3], T_CW[:, :3, 3]
-    return BodyState(
-        state_W.betas,
-        state_W.theta,
-        (R @ state_W.r_CH[..., None])[..., 0] + t,
-        quat_product(rotmat_to_quat(R), state_W.q_CH),
-    ).normalized()
+    return state_W.transformed(T_CW).normalized()
 
 
 def load_tracks(seq_path: str | Path, body: BodyModel, bodies_by_gender: dict[str, BodyModel] | None = None) -> list[PersonTrack]:

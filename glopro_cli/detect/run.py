@@ -8,23 +8,8 @@ from typing import Callable
 import numpy as np
 
 from ..errors import GloProError
+from ..options import parse_tiles
 from .json_io import write_detections
-
-
-def parse_tiles(value: str | int) -> str | int:
-    """``auto`` | ``off`` | a tile side in pixels (>= 32) -> the ``BlazePose(tiles=...)`` value."""
-    if isinstance(value, int):
-        return value
-    v = str(value).strip().lower()
-    if v in ("auto", "off"):
-        return v
-    try:
-        n = int(v)
-    except ValueError:
-        raise GloProError(f"--tiles must be auto, off or a tile side in pixels, got {value!r}") from None
-    if n < 32:
-        raise GloProError(f"--tiles must be at least 32 pixels, got {n}")
-    return n
 
 
 def open_video(path: Path):

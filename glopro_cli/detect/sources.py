@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..errors import GloProError
-from ..data.keypoints import BLAZEPOSE_FROM_OPENPOSE18
+from ..keypoints import BLAZEPOSE_FROM_OPENPOSE18
 from ..io.threedpw import Sequence3DPW
 from .detection import Detection
 from .json_io import read_detections

@@ -16,7 +16,7 @@ import torch
 from ..body.model import load_body_model
 from ..body.propagation import monte_carlo, propagate_joints, propagate_vertices
 from ..errors import GloProError
-from ..models.glopro import load_checkpoint
+from ..models.checkpoint import load_checkpoint
 from ..models.inputs import lift_input
 
 

@@ -23,16 +23,22 @@ def mpjpe(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> f
     return 1000 * _masked_mean(np.linalg.norm(pred - gt, axis=-1).mean(-1), mask)
 
 
-def similarity_procrustes(X: np.ndarray, Y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Scale s, rotation R, translation t minimising ‖s R X + t − Y‖ for point sets (J,3)."""
+def procrustes(X: np.ndarray, Y: np.ndarray, scale: bool = True) -> tuple[float, np.ndarray, np.ndarray]:
+    """Scale s, rotation R, translation t minimising ‖s R X + t − Y‖ for point sets (J,3)
+    (Umeyama; ``scale=False``: a rigid fit, s = 1)."""
     mx, my = X.mean(0), Y.mean(0)
     Xc, Yc = X - mx, Y - my
     U, S, Vt = np.linalg.svd(Yc.T @ Xc)
     D = np.eye(3)
     D[2, 2] = np.sign(np.linalg.det(U @ Vt))
     R = U @ D @ Vt
-    s = float((S * np.diag(D)).sum() / max((Xc**2).sum(), 1e-12))
+    s = float((S * np.diag(D)).sum() / max((Xc**2).sum(), 1e-12)) if scale else 1.0
     return s, R, my - s * R @ mx
+
+
+def similarity_procrustes(X: np.ndarray, Y: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The similarity fit of :func:`procrustes`."""
+    return procrustes(X, Y, scale=True)
 
 
 def pa_mpjpe(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> float:
@@ -76,12 +82,8 @@ def chunked_world_mpjpe(
 def rte(pred_root: np.ndarray, gt_root: np.ndarray) -> float:
     """Root translation error in % of the GT path length, after a rigid (rotation + translation)
     fit of the whole trajectory. (T,3)."""
-    mx, my = pred_root.mean(0), gt_root.mean(0)
-    U, _, Vt = np.linalg.svd((gt_root - my).T @ (pred_root - mx))
-    D = np.eye(3)
-    D[2, 2] = np.sign(np.linalg.det(U @ Vt))
-    R = U @ D @ Vt
-    aligned = (pred_root - mx) @ R.T + my
+    _, R, t = procrustes(pred_root, gt_root, scale=False)
+    aligned = pred_root @ R.T + t
     length = np.linalg.norm(np.diff(gt_root, axis=0), axis=-1).sum()
     return float(100 * np.linalg.norm(aligned - gt_root, axis=-1).mean() / max(length, 1e-9))
 

@@ -14,18 +14,21 @@ import torch
 from ..body.lbs import joints45, pose_chain, skin
 from ..body.model import BodyModel
 from ..body.propagation import joints45_points, propagate_points
-from ..body.state import BodyState, ErrSlices
+from ..body.joints import N_SMPL_JOINTS
+from ..body.state import ERR_DIM, BodyState, ErrSlices
 from ..errors import GloProError
 from ..geometry.camera import pixel_rays
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import GloPro, causal_filter, load_checkpoint
-from ..models.inputs import lift_input
+from ..models.checkpoint import load_checkpoint
+from ..models.filter import FilterConfig
+from ..models.glopro import GloPro
 from ..models.layers import mean_raw, raw_to_state
 from ..data.sequences import PersonTrack, load_tracks, sequence_files
 from ..data.observations import TrackObservations, load_observations
 from . import metrics as M
 
 FOOT_IDS = (29, 30, 31, 32, 33, 34)  # toes and heels among the 45 joints
+J24 = N_SMPL_JOINTS  # the metrics' joints: SMPL's kinematic ones
 
 
 @dataclass
@@ -37,49 +40,76 @@ class PersonPrediction:
     seconds_per_frame: float
 
 
-def predict_person(model: GloPro, track: PersonTrack, obs: TrackObservations, crops: dict | None = None) -> PersonPrediction:
-    """The causal filter over one GT-associated person; ``crops`` (frame -> RGB crop) feed the
-    hmr image model, frames without a crop count as unobserved."""
-    inputs = []
-    for k in range(track.n_frames):
-        if not obs.found[k] or (crops is not None and k not in crops):
-            inputs.append(None)
-            continue
-        sl = slice(k, k + 1)
-        x = lift_input(obs.kp[sl], obs.kp_cov[sl] + 1e-3 * np.eye(2), obs.conf[sl], obs.bbox[sl], track.intrinsics)
-        if crops is not None:
-            x.image = torch.as_tensor(crops[k]).permute(2, 0, 1)[None].float() / 255.0
-        inputs.append(x)
+def predict_sequence(
+    model: GloPro, body: BodyModel, tracks: list[PersonTrack], obs: list[TrackObservations], crops: dict | None = None
+) -> list[PersonPrediction]:
+    """GloPro over one sequence with ground-truth association: the tracker of `glopro track`,
+    fed each person's observations as detections that name their person (so association is
+    given, every person is one track from its first observation), frame by frame.
+    ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
+    counts as unobserved. Returns one prediction per person, in the order of ``tracks``."""
+    from ..tracking.run import relative_to, world_origin
+    from ..tracking.tracker import Tracker, TrackerConfig, tracking_numerics
+
+    N, P = tracks[0].n_frames, len(tracks)
+    tracker = Tracker(model, body, tracks[0].intrinsics, TrackerConfig(min_hits=1, min_det_score=0.0, association="given"))
+    rows: list[dict[int, BodyGaussian]] = [{} for _ in range(P)]
+    observed = np.zeros((P, N), bool)
+    # the camera poses relative to the first one's position, as `glopro track` hands them over
+    T_all = tracks[0].T_WC.numpy()
+    origin = world_origin(T_all, np.ones(N, bool))
+    T_WC = np.stack([relative_to(T, origin) for T in T_all])
     t0 = time.perf_counter()
-    g, observed = causal_filter(model, inputs, track.T_WC)
-    dt = (time.perf_counter() - t0) / max(track.n_frames, 1)
-    return PersonPrediction(g, observed.numpy(), dt)
+    with tracking_numerics():  # the float results of `glopro track`
+        _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed)
+    dt = (time.perf_counter() - t0) / max(N * P, 1)
+    nan = BodyGaussian.nan(1)
+    return [PersonPrediction(BodyGaussian.cat([rows[p].get(k, nan) for k in range(N)]), observed[p], dt) for p in range(P)]
 
 
-def predict_baseline(track: PersonTrack, obs: TrackObservations, height: float = 1.7, max_age: int = 45) -> PersonPrediction:
+def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed) -> None:
+    """Each frame's observations as detections naming their person, through ``tracker``;
+    collects the posteriors into ``rows`` and ``observed`` per person."""
+    from ..detect.detection import Detection
+
+    for k in range(tracks[0].n_frames):
+        dets = []
+        for p, (tr, o) in enumerate(zip(tracks, obs)):
+            if not o.found[k] or (crops is not None and (tr.person, k) not in crops):
+                continue
+            kp = np.concatenate([o.kp[k], o.conf[k][:, None]], 1)  # the confidence as visibility, presence 1
+            crop = crops[(tr.person, k)] if crops is not None else None
+            dets.append(Detection(o.bbox[k], 1.0, kp, np.ones(33), o.kp_cov[k], person=p, crop=crop))
+        for tid, r in tracker.step(k, dets, T_WC[k]):
+            p = tracker.person_of[tid]
+            rows[p][r.frame] = r.posterior
+            observed[p, r.frame] = r.observed
+
+
+def predict_baseline(track: PersonTrack, obs: TrackObservations, height: float = 1.7) -> PersonPrediction:
     """The mean body at the detected box: mean shape, rest posture, upright and facing the
     camera, the pelvis on the box centre's ray at the depth where a ``height`` m person fills
-    the box height; held through up to ``max_age`` frames without a detection (as long as a
-    GloPro track would live)."""
+    the box height; held while unobserved for as long as the filter predicts a person
+    (``FilterConfig.max_age``)."""
     N = track.n_frames
     K = track.K.float()
+    life = FilterConfig()
     base = raw_to_state(mean_raw()[None], torch.zeros(1))  # in V: upright, facing the camera
-    rows, last, misses = [], None, 0
+    nan = BodyState.neutral(1).map(lambda a: torch.full_like(a, float("nan")))
+    rows, last, misses = [], nan, 0
     for k in range(N):
-        misses = 0 if obs.found[k] else misses + 1
-        if misses > max_age:
-            last = None
         if obs.found[k]:
             b = torch.as_tensor(obs.bbox[k], dtype=torch.float32)
             h = float(b[3] - b[1])
             z = float(K[1, 1]) * height / max(h, 1.0)
             ray = pixel_rays(0.5 * (b[:2] + b[2:]), K)
-            last = BodyState(base.betas, base.theta, (ray / ray[2] * z)[None], base.q_CH)
+            last, misses = BodyState(base.betas, base.theta, (ray / ray[2] * z)[None], base.q_CH), 0
+        else:
+            if life.loses(misses):
+                last = nan
+            misses += 1
         rows.append(last)
-    nan = BodyState(*(torch.full_like(a, float("nan")) for a in (base.betas, base.theta, base.r_CH, base.q_CH)))
-    st = [r if r is not None else nan for r in rows]
-    mean = BodyState(*(torch.cat([getattr(s, f) for s in st]) for f in ("betas", "theta", "r_CH", "q_CH")))
-    return PersonPrediction(BodyGaussian(mean, torch.zeros(N, 85)), obs.found.copy(), 0.0)
+    return PersonPrediction(BodyGaussian(BodyState.cat(rows), torch.zeros(N, ERR_DIM)), obs.found.copy(), 0.0)
 
 
 def _world_points(body: BodyModel, state: BodyState, T_WC: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
@@ -112,17 +142,17 @@ def evaluate_person(
     out = {
         "frames": int(len(idx)),
         "observed_frames": int(pred.observed[idx].sum()),
-        "G-MPJPE": M.mpjpe(pj[:, :24], gj[:, :24]),
-        "PA-MPJPE": M.pa_mpjpe(pj[:, :24], gj[:, :24]),
+        "G-MPJPE": M.mpjpe(pj[:, :J24], gj[:, :J24]),
+        "PA-MPJPE": M.pa_mpjpe(pj[:, :J24], gj[:, :J24]),
         "G-PVE": M.mpjpe(pv, gv),
-        "G-Accel": M.accel_error(pj[:, :24], gj[:, :24]),
-        "W-MPJPE100": M.chunked_world_mpjpe(pj[:, :24], gj[:, :24], 100, 2),
-        "WA-MPJPE100": M.chunked_world_mpjpe(pj[:, :24], gj[:, :24], 100, None),
+        "G-Accel": M.accel_error(pj[:, :J24], gj[:, :J24]),
+        "W-MPJPE100": M.chunked_world_mpjpe(pj[:, :J24], gj[:, :J24], 100, 2),
+        "WA-MPJPE100": M.chunked_world_mpjpe(pj[:, :J24], gj[:, :J24], 100, None),
         "RTE%": M.rte(pj[:, 0], gj[:, 0]),
-        "jitter": M.jitter(pj[:, :24]),
+        "jitter": M.jitter(pj[:, :J24]),
         "foot_sliding_mm": M.foot_sliding(pj[:, list(FOOT_IDS)], gj[:, list(FOOT_IDS)]),
-        "G-MPJPE_observed": M.mpjpe(pj[:, :24], gj[:, :24], pred.observed[idx]) if pred.observed[idx].any() else float("nan"),
-        "G-MPJPE_unobserved": M.mpjpe(pj[:, :24], gj[:, :24], ~pred.observed[idx]) if (~pred.observed[idx]).any() else float("nan"),
+        "G-MPJPE_observed": M.mpjpe(pj[:, :J24], gj[:, :J24], pred.observed[idx]) if pred.observed[idx].any() else float("nan"),
+        "G-MPJPE_unobserved": M.mpjpe(pj[:, :J24], gj[:, :J24], ~pred.observed[idx]) if (~pred.observed[idx]).any() else float("nan"),
         "seconds_per_frame": pred.seconds_per_frame,
     }
     # for the trajectory plot: world roots and the root covariance rotated into the world
@@ -178,21 +208,21 @@ def evaluate_split(
             with np.load(path) as z:  # read each array once (an NpzFile decompresses per access)
                 arr, person, frame = z["crops"], z["person"], z["frame"]
             crops_by_size[size] = {(int(p), int(k)): arr[r] for r, (p, k) in enumerate(zip(person, frame))}
-        for track in load_tracks(f, body, gt_bodies):
-            obs = load_observations(root, track, observations)
+        tracks = load_tracks(f, body, gt_bodies)
+        obs = [load_observations(root, t, observations) for t in tracks]
+        preds = {}
+        for name, m in models.items():
+            if progress:
+                progress(f"{tracks[0].name} {name}")
+            crops = crops_by_size[m.cfg.image.crop_size] if m.cfg.image.kind == "hmr" else None
+            preds[name] = predict_sequence(m, body, tracks, obs, crops)
+        for i, track in enumerate(tracks):
             for name in variants:
-                if progress:
-                    progress(f"{track.name} #{track.person} {name}")
                 if name in models:
-                    m = models[name]
-                    crops = None
-                    if m.cfg.image.kind == "hmr":
-                        allc = crops_by_size[m.cfg.image.crop_size]
-                        crops = {k: c for (p, k), c in allc.items() if p == track.person}
-                    pred = predict_person(m, track, obs, crops)
+                    pred = preds[name][i]
                     calibrated = models[name].cfg.variant != "no-cov"
                 else:
-                    pred = predict_baseline(track, obs)
+                    pred = predict_baseline(track, obs[i])
                     calibrated = False
                 r = evaluate_person(body, track, pred, calibrated, (gt_bodies or {}).get(track.gender))
                 if r:
@@ -233,7 +263,7 @@ def predictions_from_tracks(data: dict, tracks: list[PersonTrack]) -> dict[int, 
         rows = np.arange(len(tr["frame_index"]))
         st, var = track_states(tr, rows)
         nanst = BodyState(*(torch.full((N, *a.shape[1:]), float("nan"), dtype=torch.float64) for a in (st.betas, st.theta, st.r_CH, st.q_CH)))
-        lv = torch.full((N, 85), float("nan"), dtype=torch.float64)
+        lv = torch.full((N, ERR_DIM), float("nan"), dtype=torch.float64)
         fi = tr["frame_index"]
         for f_, a, b in zip(("betas", "theta", "r_CH", "q_CH"), (nanst.betas, nanst.theta, nanst.r_CH, nanst.q_CH),
                             (st.betas, st.theta, st.r_CH, st.q_CH)):  # fmt: skip

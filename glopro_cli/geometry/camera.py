@@ -47,6 +47,12 @@ class Intrinsics:
     def K_torch(self, dtype=torch.float32, device=None) -> torch.Tensor:
         return torch.as_tensor(self.K, dtype=dtype, device=device)
 
+    def project(self, p_C: np.ndarray) -> np.ndarray:
+        """Pixels (..., 2) of camera-frame points (..., 3) (pinhole, no distortion; numpy)."""
+        p_C = np.asarray(p_C)
+        z = p_C[..., 2]
+        return np.stack([self.fx * p_C[..., 0] / z + self.cx, self.fy * p_C[..., 1] / z + self.cy], -1)
+
 
 def _focal_centre(K: torch.Tensor):
     """(f, c), each (..., 2), broadcastable against points (..., N, 2): K is (3,3) or (B,3,3)

@@ -68,7 +68,7 @@ def render_overlay(
                     paint_meshes(img, [Mesh(verts, body.faces, face_c)], K, eye, alpha=alpha)
                     head = verts[verts[:, 1].argmin()]
                     if head[2] > 0.1:
-                        labels.append((tid, K.fx * head[0] / head[2] + K.cx, K.fy * head[1] / head[2] + K.cy))
+                        labels.append((tid, *K.project(head)))
                 for tid, u, vv in labels:
                     cv2.putText(img, f"#{tid}", (int(u) - 10, int(vv) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
                 cv2.putText(img, f"frame {k}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)

@@ -52,7 +52,7 @@ def paint_meshes(
         if len(tri_C) == 0:
             continue
         shade = ambient + (1 - ambient) * np.clip(n[front][ok] @ light_W, 0, 1)
-        uv = np.stack([K.fx * tri_C[..., 0] / tri_C[..., 2] + K.cx, K.fy * tri_C[..., 1] / tri_C[..., 2] + K.cy], -1)
+        uv = K.project(tri_C)
         tris.append(uv)
         cols.append(np.clip(mesh.face_colors[front][ok] * shade[:, None], 0, 255))
         depth.append(tri_C[..., 2].mean(1))

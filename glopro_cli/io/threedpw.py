@@ -22,7 +22,7 @@ from typing import Iterator
 import numpy as np
 
 from ..body.restricted_pickle import load_restricted
-from ..data.keypoints import OPENPOSE18_FROM_45
+from ..keypoints import OPENPOSE18_FROM_45
 from ..errors import GloProError
 from .files import read_bytes
 from .atomic import atomic_path

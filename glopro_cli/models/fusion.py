@@ -22,14 +22,15 @@ class FusionConfig:
 
 
 def kalman_fuse(g_I: BodyGaussian, g_M: BodyGaussian) -> tuple[BodyGaussian, torch.Tensor, torch.Tensor]:
-    """Per-dimension Kalman update: ``ξ = ξ_M ⊞ K ⊙ (ξ_I ⊟ ξ_M)``, ``K = Σ_M / (Σ_M + Σ_I)``,
-    ``Σ = (1 − K) Σ_M``. For rotations this is ``q = Exp(K ⊙ Log(q_I ⊗ q_M⁻¹)) ⊗ q_M``.
-    Returns the posterior, the gain K (B,85) and the innovation ξ_I ⊟ ξ_M (B,85)."""
-    K = torch.sigmoid(g_M.logvar - g_I.logvar)  # = Σ_M / (Σ_M + Σ_I), stable in log space
+    """Per-dimension Kalman update: ``ξ = ξ_M ⊞ G ⊙ (ξ_I ⊟ ξ_M)``, gain ``G = Σ_M / (Σ_M + Σ_I)``,
+    ``Σ = (1 − G) Σ_M``. For rotations this is ``q = Exp(G ⊙ Log(q_I ⊗ q_M⁻¹)) ⊗ q_M``. (The
+    gain is the paper's K; ``K`` is the camera intrinsics everywhere else in the code.)
+    Returns the posterior, the gain (B,85) and the innovation ξ_I ⊟ ξ_M (B,85)."""
+    gain = torch.sigmoid(g_M.logvar - g_I.logvar)  # = Σ_M / (Σ_M + Σ_I), stable in log space
     innovation = g_I.mean.boxminus(g_M.mean)
-    mean = g_M.mean.boxplus(K * innovation)
-    logvar = g_M.logvar + torch.log1p(-K.clamp(max=1 - 1e-7))
-    return BodyGaussian(mean, logvar), K, innovation
+    mean = g_M.mean.boxplus(gain * innovation)
+    logvar = g_M.logvar + torch.log1p(-gain.clamp(max=1 - 1e-7))
+    return BodyGaussian(mean, logvar), gain, innovation
 
 
 class Fusion(nn.Module):
@@ -45,8 +46,8 @@ class Fusion(nn.Module):
             return g_I
         if g_I is None:
             return g_M
-        post, K, innovation = kalman_fuse(g_I, g_M)
+        post, gain, innovation = kalman_fuse(g_I, g_M)
         if not self.cfg.residual:
             return post
-        r = self.residual(torch.cat([innovation, g_I.logvar, g_M.logvar, K], -1))
+        r = self.residual(torch.cat([innovation, g_I.logvar, g_M.logvar, gain], -1))
         return BodyGaussian(post.mean.boxplus(r).normalized(), post.logvar)

@@ -7,8 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..body.state import BodyState, ErrSlices
-from ..geometry.rotations import quat_product, rotmat_to_quat
+from ..body.state import ERR_DIM, BodyState, ErrSlices
 
 
 @dataclass
@@ -30,11 +29,18 @@ class BodyGaussian:
 
     @staticmethod
     def cat(items: list["BodyGaussian"]) -> "BodyGaussian":
-        m = [g.mean for g in items]
-        return BodyGaussian(
-            BodyState(*(torch.cat([getattr(s, f) for s in m]) for f in ("betas", "theta", "r_CH", "q_CH"))),
-            torch.cat([g.logvar for g in items]),
-        )
+        return BodyGaussian(BodyState.cat([g.mean for g in items]), torch.cat([g.logvar for g in items]))
+
+    @staticmethod
+    def where(mask: torch.Tensor, a: "BodyGaussian", b: "BodyGaussian") -> "BodyGaussian":
+        """Row-wise ``a`` where ``mask`` (B,) else ``b``."""
+        return BodyGaussian(BodyState.where(mask, a.mean, b.mean), torch.where(mask[:, None], a.logvar, b.logvar))
+
+    @staticmethod
+    def nan(batch: int, dtype=torch.float32) -> "BodyGaussian":
+        """Rows that hold no estimate (NaN everywhere)."""
+        g = BodyGaussian(BodyState.neutral(batch, dtype=dtype), torch.zeros(batch, ERR_DIM, dtype=dtype))
+        return g.map(lambda a: torch.full_like(a, float("nan")))
 
     def transformed(self, T_AB: torch.Tensor) -> "BodyGaussian":
         """The same body with its root pose moved from frame B to frame A (T_AB (B,4,4)).
@@ -43,15 +49,7 @@ class BodyGaussian:
         J_CH of paper Sec. V-A is blockdiag(R, R) for the left perturbation); with Σ kept
         diagonal, the new variances are ``diag(R D Rᵀ) = (R ⊙ R) d``.
         """
-        R, t = T_AB[:, :3, :3], T_AB[:, :3, 3]
-        m = self.mean
-        mean = BodyState(
-            m.betas,
-            m.theta,
-            (R @ m.r_CH[..., None])[..., 0] + t,
-            quat_product(rotmat_to_quat(R), m.q_CH),
-        )
-        return BodyGaussian(mean, rotate_root_logvar(self.logvar, R))
+        return BodyGaussian(self.mean.transformed(T_AB), rotate_root_logvar(self.logvar, T_AB[:, :3, :3]))
 
 
 def rotate_root_logvar(logvar: torch.Tensor, R: torch.Tensor) -> torch.Tensor:

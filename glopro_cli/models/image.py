@@ -60,6 +60,18 @@ class ImageInput:
         return ImageInput(*(None if t is None else t.to(device) for t in (
             self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)))  # fmt: skip
 
+    def _fields(self) -> tuple:
+        return (self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)
+
+    def rows(self, idx) -> "ImageInput":
+        return ImageInput(*(None if t is None else t[idx] for t in self._fields()))
+
+    @staticmethod
+    def cat(items: list["ImageInput"]) -> "ImageInput":
+        """Batches joined along the first axis (all with images or all without)."""
+        cols = list(zip(*(x._fields() for x in items)))
+        return ImageInput(*(None if c[0] is None else torch.cat(c) for c in cols))
+
 
 class StateRegressor(nn.Module):
     """HMR's iterative error feedback plus the variance head of GloPro."""

@@ -117,7 +117,7 @@ class Renderer:
 
     def _project(self, p_C: np.ndarray) -> np.ndarray:
         K = self.K
-        return np.stack([K.fx * p_C[..., 0] / p_C[..., 2] + K.cx, K.fy * p_C[..., 1] / p_C[..., 2] + K.cy], -1)
+        return K.project(p_C)
 
     def _fill(self, img: np.ndarray, uv: np.ndarray, color) -> None:
         pts = np.round(uv * (1 << SUBPIX)).astype(np.int32)

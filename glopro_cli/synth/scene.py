@@ -168,7 +168,7 @@ def plan_sequence(model: BodyModel, cfg: SynthConfig, index: int) -> SequencePla
         for k in range(N):
             pc = op[k] @ T_CW[k, :3, :3].T + T_CW[k, :3, 3]
             front = pc[:, 2] > 0.1
-            uv = np.stack([K.fx * pc[:, 0] / pc[:, 2] + K.cx, K.fy * pc[:, 1] / pc[:, 2] + K.cy], 1)
+            uv = K.project(pc)
             inside = front & (uv[:, 0] >= 0) & (uv[:, 0] < K.width) & (uv[:, 1] >= 0) & (uv[:, 1] < K.height)
             eye = T_WC[k, :3, 3]
             box = np.zeros(18, bool)

@@ -31,10 +31,11 @@ from ..io.hdf5_tracks import TracksWriter, partial_path
 from ..io.outputs import claim_output
 from ..io.intrinsics import intrinsics_to_dict, read_intrinsics
 from ..io.tum import Trajectory, read_tum, timestamp_unit
+from ..models.filter import FilterConfig
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import load_checkpoint
+from ..models.checkpoint import load_checkpoint
 from ..paths import weights_dir
-from .tracker import FrameResult, Tracker, TrackerConfig
+from .tracker import TRACK_THREADS, FrameResult, Tracker, TrackerConfig
 
 
 @dataclass
@@ -52,12 +53,11 @@ class TrackOptions:
     tiles: str = "auto"
     max_people: int = 8
     flush_every: int = 100
-    max_age: int = 45
+    max_age: int | None = None  # default: the filter's (models.filter.FilterConfig)
     min_hits: int = 3
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
-    threads: int = 1  # torch intra-op threads: the per-frame ops are small, and a second thread
-    # mostly waits (measured: 28 vs 4 frames/s on 2 busy cores); the other core decodes/detects
+    threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
 
 
 def default_weights(kind: str) -> Path:
@@ -323,7 +323,8 @@ def _run_track(
     model, _ = load_checkpoint(weights, map_location=opts.device)
     if model.cfg.image.kind != opts.image_model:
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
-    tracker = Tracker(model, body, K, TrackerConfig(max_age=opts.max_age, min_hits=opts.min_hits))
+    life = FilterConfig() if opts.max_age is None else FilterConfig(max_age=opts.max_age)
+    tracker = Tracker(model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits))
     meta = {
         "intrinsics": intrinsics_to_dict(K), "fps": fps, "video": str(video), "video_width": info.width,
         "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,

@@ -11,6 +11,7 @@ ends after ``max_age`` frames without a detection.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,9 +23,34 @@ from ..body.model import BodyModel
 from ..body.state import ErrSlices
 from ..geometry.camera import Intrinsics, project
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import REACQUIRE_GAP, GloPro, motion_only, push_history
+from ..models.filter import FilterConfig, FilterState, motion_prior
+from ..models.filter import step as filter_step
+from ..models.glopro import GloPro
 from ..models.inputs import lift_input
-from ..data.keypoints import JOINT_IDS, LANDMARK_IDS
+from ..keypoints import JOINT_IDS, LANDMARK_IDS
+from ..detect.nms import iou as box_iou
+
+# torch intra-op threads while tracking: the per-frame ops are small and a second thread mostly
+# waits (measured: 28 vs 4 frames/s on 2 busy cores); the other core decodes and detects. The
+# thread count also fixes the order of float reductions, so the GT-box evaluation, which runs
+# this tracker too, uses the same count and gets the same numbers as `glopro track`.
+TRACK_THREADS = 1
+
+
+@contextlib.contextmanager
+def tracking_numerics():
+    """The float settings of `glopro track` for code that runs the tracker in-process (the
+    evaluation): TRACK_THREADS threads and denormals flushed to zero (every glopro command
+    flushes them: they slow CPU kernels by an order of magnitude); restored afterwards."""
+    threads = torch.get_num_threads()
+    flushing = float((torch.tensor([1e-39]) * 1.0).item()) == 0.0  # a denormal survives unless flushed
+    torch.set_num_threads(TRACK_THREADS)
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+        torch.set_flush_denormal(flushing)
 
 # OKS falloff per landmark (COCO-like, as a fraction of the box scale)
 OKS_KAPPA = 0.08
@@ -34,13 +60,16 @@ INFEASIBLE = 1e6
 @dataclass
 class TrackerConfig:
     min_hits: int = 3
-    max_age: int = 45  # frames without a detection before a track ends
+    filter: FilterConfig = field(default_factory=FilterConfig)  # max_age, re-acquisition, prediction growth
     w_iou: float = 1.0
     w_oks: float = 1.0
     w_maha: float = 0.5
     max_cost: float = 2.45  # a lost track (no box overlap, no keypoint match) can still match on its root alone
     gate_chi2: float = 30.0  # root Mahalanobis² gate (3 dof)
     min_det_score: float = 0.5
+    # "cost": associate by the cost above (glopro track); "given": detections carry their person
+    # (``Detection.person``, the GT-box evaluation), each person is one track
+    association: str = "cost"
 
 
 @dataclass
@@ -58,23 +87,12 @@ class FrameResult:
 @dataclass
 class Track:
     key: int  # internal, also for tentative tracks
+    filt: FilterState  # the person's filter memory (batch 1)
     id: int = -1  # public id, given at confirmation: confirmed tracks are numbered 0, 1, 2, ...
-    history: list[BodyGaussian] = field(default_factory=list)
-    T_hist: list[torch.Tensor] = field(default_factory=list)
     hits: int = 0
-    misses: int = 0
     confirmed: bool = False
     pending: list[FrameResult] = field(default_factory=list)  # frames before confirmation
-
-
-def box_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """IoU (A,B) of boxes (A,4), (B,4)."""
-    ix = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
-    iy = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
-    inter = ix * iy
-    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
-    union = area(a)[:, None] + area(b)[None, :] - inter
-    return np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0)
+    person: int | None = None  # with the "given" association: the person it follows
 
 
 class Tracker:
@@ -88,6 +106,8 @@ class Tracker:
         self.next_key = 0
         self.next_id = 0
         self.dropped_nonfinite = 0
+        self.last_T = torch.eye(4)  # the last known camera pose T_WC
+        self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
 
     # -- helpers ---------------------------------------------------------------------------------
     def _predicted_2d(self, g: BodyGaussian) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +128,7 @@ class Tracker:
             return C
         pred_uv, pred_box = self._predicted_2d(xi_M)
         det_box = np.stack([d.bbox for d in dets])
-        iou = box_iou_matrix(pred_box, det_box)
+        iou = box_iou(pred_box, det_box)
         det_kp = np.stack([d.keypoints[list(LANDMARK_IDS)] for d in dets])  # (D,27,3)
         scale = np.maximum(det_box[:, 3] - det_box[:, 1], 1.0)
         d2 = ((pred_uv[:, None] - det_kp[None, :, :, :2]) ** 2).sum(-1)  # (T,D,27)
@@ -123,20 +143,6 @@ class Tracker:
         feasible = (iou > 0.05) | (oks > 0.2) | (maha < c.gate_chi2)
         return np.where(feasible & (C < c.max_cost), C, INFEASIBLE)
 
-    def _motion_priors(self, live: list[Track], T_k: torch.Tensor) -> BodyGaussian:
-        """ξ_M of every live track, batched over tracks with equally long histories."""
-        groups: dict[int, list[int]] = {}
-        for i, t in enumerate(live):
-            groups.setdefault(len(t.history), []).append(i)
-        parts: dict[int, BodyGaussian] = {}
-        for n, idx in groups.items():
-            hist = [BodyGaussian.cat([live[i].history[j] for i in idx]) for j in range(n)]
-            T_hist = torch.stack([torch.stack(live[i].T_hist, 0) for i in idx])
-            g = self.model.motion_model(hist, T_hist, T_k[None].expand(len(idx), 4, 4))
-            for row, i in enumerate(idx):
-                parts[i] = g.map(lambda a, r=row: a[r : r + 1])
-        return BodyGaussian.cat([parts[i] for i in range(len(live))])
-
     def _image_priors(self, dets, image: np.ndarray | None) -> tuple[BodyGaussian | None, np.ndarray]:
         if not dets:
             return None, np.zeros(0, bool)
@@ -146,12 +152,12 @@ class Tracker:
         box = np.stack([d.bbox for d in dets])
         obs = lift_input(kp, cov, conf, box, self.K)
         if self.model.cfg.image.kind == "hmr":  # the RGB crops in each person's virtual camera
-            if image is None:
-                raise ValueError("the hmr image model needs the frame")
             from ..detect.crops import make_crop
 
             size = self.model.cfg.image.crop_size
-            crops = [make_crop(image, self.K, d, size).image for d in dets]
+            if image is None and any(d.crop is None for d in dets):
+                raise ValueError("the hmr image model needs the frame (or crops with the detections)")
+            crops = [d.crop if d.crop is not None else make_crop(image, self.K, d, size).image for d in dets]
             obs.image = torch.as_tensor(np.stack(crops)).permute(0, 3, 1, 2).float() / 255.0
         xi_I = self.model.image_model(obs)
         ok = torch.isfinite(xi_I.logvar).all(-1) & torch.isfinite(xi_I.mean.pack()).all(-1)
@@ -165,113 +171,109 @@ class Tracker:
         dets = [d for d in detections if d.score >= self.cfg.min_det_score]
         pose_ok = T_WC is not None and np.isfinite(T_WC).all()
         if pose_ok:
-            T_k = torch.as_tensor(T_WC, dtype=torch.float32)
-        else:  # no camera pose: track in the camera frame, as if the camera had not moved
-            T_k = self.tracks[0].T_hist[-1] if self.tracks and self.tracks[0].T_hist else torch.eye(4)
-        live = [t for t in self.tracks if t.history]
-        xi_M = None
-        if live:
-            xi_M = self._motion_priors(live, T_k)
+            self.last_T = torch.as_tensor(T_WC, dtype=torch.float32)
+        # without a camera pose the person is tracked in the camera frame, as if the camera had
+        # not moved since the last pose
+        T_k = self.last_T
+        T_np = T_WC if pose_ok else np.full((4, 4), np.nan)
+        live = self.tracks
+        L = len(live)
+        state = FilterState.cat([t.filt for t in live]) if live else None
+        xi_M = motion_prior(self.model, state, T_k.expand(L, 4, 4)) if live else None
         xi_I, finite = self._image_priors(dets, image)
         self.dropped_nonfinite += int((~finite).sum())
         usable = [i for i in range(len(dets)) if finite[i]]
         sub_I = xi_I.map(lambda a: a[usable]) if usable else None
-        C = self._cost(live, xi_M, [dets[i] for i in usable], sub_I) if (live and usable) else np.zeros((len(live), 0))
-        rows, cols = linear_sum_assignment(np.minimum(C, INFEASIBLE)) if C.size else (np.zeros(0, int), np.zeros(0, int))
-        matches = [(r, c) for r, c in zip(rows, cols) if C[r, c] < INFEASIBLE]
-        matched_t = {r for r, _ in matches}
-        matched_d = {c for _, c in matches}
+        if self.cfg.association == "given":
+            track_of = {t.person: r for r, t in enumerate(live)}
+            det_of = {track_of[dets[i].person]: i for i in usable if dets[i].person in track_of}
+        else:
+            C = self._cost(live, xi_M, [dets[i] for i in usable], sub_I) if (live and usable) else np.zeros((L, 0))
+            rows, cols = linear_sum_assignment(np.minimum(C, INFEASIBLE)) if C.size else (np.zeros(0, int), np.zeros(0, int))
+            det_of = {int(r): usable[c] for r, c in zip(rows, cols) if C[r, c] < INFEASIBLE}
 
         out: list[tuple[int, FrameResult]] = []
-        T_np = T_WC if pose_ok else np.full((4, 4), np.nan)
-        for r, c in matches:
-            t = live[r]
-            di = usable[c]
-            g_I = xi_I.map(lambda a: a[di : di + 1])
-            g_M = xi_M.map(lambda a: a[r : r + 1])
-            post = self.model.fusion(g_I, g_M)
-            d = dets[di]
-            out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, post, T_np), T_k, hit=True)
-        for r, t in enumerate(live):
-            if r in matched_t:
-                continue
-            post = motion_only(xi_M.map(lambda a: a[r : r + 1]), t.history[-1], t.T_hist[-1][None], T_k[None])
-            _, box = self._predicted_2d(post)
-            out += self._record(t, FrameResult(frame, False, box[0], np.zeros((33, 3)), post, T_np), T_k, hit=False)
-        for c in range(len(usable)):
-            if c in matched_d:
-                continue
-            di = usable[c]
-            t = Track(self.next_key)
-            self.next_key += 1
-            self.tracks.append(t)
-            d = dets[di]
-            post = xi_I.map(lambda a: a[di : di + 1])
-            out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, post, T_np), T_k, hit=True)
-        self.tracks = [t for t in self.tracks if self._alive(t)]
+        survivors: list[Track] = []
+        if live:
+            observed = torch.tensor([r in det_of for r in range(L)])
+            rows_I = [det_of.get(r, usable[0] if usable else 0) for r in range(L)]  # unobserved rows: ignored
+            g_I = xi_I.map(lambda a: a[rows_I]) if det_of else None
+            post, valid, new = filter_step(self.model, state, g_I, observed, T_k.expand(L, 4, 4), self.cfg.filter, xi_M=xi_M)
+            pred_rows = [r for r in range(L) if bool(valid[r]) and r not in det_of]
+            boxes = dict(zip(pred_rows, self._predicted_2d(post.map(lambda a: a[pred_rows]))[1])) if pred_rows else {}
+            for r, t in enumerate(live):
+                if not bool(valid[r]) or (not t.confirmed and r not in det_of):
+                    continue  # lost after max_age unseen frames; a tentative track dies at its first miss
+                t.filt = new.rows([r])
+                g = post.map(lambda a, r=r: a[r : r + 1])
+                if r in det_of:
+                    d = dets[det_of[r]]
+                    out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), hit=True)
+                else:
+                    out += self._record(t, FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np), hit=False)
+                survivors.append(t)
+        born = [i for i in usable if i not in set(det_of.values())]
+        if born:
+            B = len(born)
+            empty = FilterState.empty(B, self.model.cfg.motion.history)
+            g_I = xi_I.map(lambda a: a[born])
+            post, _, new = filter_step(self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter)
+            for j, di in enumerate(born):
+                t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person)
+                self.next_key += 1
+                d = dets[di]
+                g = post.map(lambda a, j=j: a[j : j + 1])
+                out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), hit=True)
+                survivors.append(t)
+        self.tracks = survivors
         return out
 
-    def _record(self, t: Track, res: FrameResult, T_k: torch.Tensor, hit: bool) -> list[tuple[int, FrameResult]]:
-        M = self.model.cfg.motion.history
-        t.history, t.T_hist = push_history(t.history, t.T_hist, res.posterior, T_k, M, reacquired=hit and t.misses >= REACQUIRE_GAP)
+    def _record(self, t: Track, res: FrameResult, hit: bool) -> list[tuple[int, FrameResult]]:
         if hit:
             t.hits += 1
-            t.misses = 0
-        else:
-            t.misses += 1
         if not t.confirmed:
             t.pending.append(res)
             if t.hits >= self.cfg.min_hits:
                 t.confirmed = True
                 t.id = self.next_id
+                self.person_of[t.id] = t.person
                 self.next_id += 1
                 rows, t.pending = t.pending, []
                 return [(t.id, r) for r in rows]
             return []
         return [(t.id, res)]
 
-    def _alive(self, t: Track) -> bool:
-        if not t.confirmed:
-            return t.misses == 0  # a tentative track dies at its first miss
-        return t.misses <= self.cfg.max_age
-
     # -- resume ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         """Everything the next frames depend on, as tensors and plain types (for
         ``torch.load(weights_only=True)``)."""
-
-        def g(x: BodyGaussian) -> dict:
-            m = x.mean
-            return {"betas": m.betas, "theta": m.theta, "r_CH": m.r_CH, "q_CH": m.q_CH, "logvar": x.logvar}
+        from ..models.filter import _gaussian_dict
 
         def row(r: FrameResult) -> dict:
             return {"frame": r.frame, "observed": r.observed, "bbox": torch.as_tensor(r.bbox),
-                    "keypoints2d": torch.as_tensor(r.keypoints2d), "posterior": g(r.posterior),
+                    "keypoints2d": torch.as_tensor(r.keypoints2d), "posterior": _gaussian_dict(r.posterior),
                     "T_WC": torch.as_tensor(r.T_WC)}  # fmt: skip
 
         return {
             "next_key": self.next_key, "next_id": self.next_id, "dropped_nonfinite": self.dropped_nonfinite,
-            "tracks": [{"key": t.key, "id": t.id, "hits": t.hits, "misses": t.misses, "confirmed": t.confirmed,
-                        "history": [g(h) for h in t.history], "T_hist": list(t.T_hist),
-                        "pending": [row(r) for r in t.pending]} for t in self.tracks],
+            "last_T": self.last_T,
+            "tracks": [{"key": t.key, "id": t.id, "hits": t.hits, "confirmed": t.confirmed, "person": t.person,
+                        "filter": t.filt.state_dict(), "pending": [row(r) for r in t.pending]} for t in self.tracks],
         }  # fmt: skip
 
     def load_state_dict(self, sd: dict) -> None:
-        from ..body.state import BodyState
-
-        def g(d: dict) -> BodyGaussian:
-            return BodyGaussian(BodyState(d["betas"], d["theta"], d["r_CH"], d["q_CH"]), d["logvar"])
+        from ..models.filter import _gaussian_from
 
         def row(d: dict) -> FrameResult:
             return FrameResult(d["frame"], d["observed"], d["bbox"].numpy(), d["keypoints2d"].numpy(),
-                               g(d["posterior"]), d["T_WC"].numpy())  # fmt: skip
+                               _gaussian_from(d["posterior"]), d["T_WC"].numpy())  # fmt: skip
 
         self.next_key, self.next_id = sd["next_key"], sd["next_id"]
         self.dropped_nonfinite = sd["dropped_nonfinite"]
+        self.last_T = sd["last_T"]
         self.tracks = [
-            Track(key=t["key"], id=t["id"], history=[g(h) for h in t["history"]], T_hist=list(t["T_hist"]),
-                  hits=t["hits"], misses=t["misses"], confirmed=t["confirmed"],
-                  pending=[row(r) for r in t["pending"]])
+            Track(key=t["key"], filt=FilterState.from_state_dict(t["filter"]), id=t["id"], hits=t["hits"],
+                  confirmed=t["confirmed"], pending=[row(r) for r in t["pending"]], person=t.get("person"))
             for t in sd["tracks"]
         ]  # fmt: skip
 

@@ -13,7 +13,7 @@ from ..body.model import BodyModel
 from ..body.propagation import propagate_joints
 from ..body.state import BodyState
 from ..geometry.camera import project_gaussian
-from ..data.keypoints import JOINT_IDS, LANDMARK_IDS
+from ..keypoints import JOINT_IDS, LANDMARK_IDS
 from ..models.gaussian import BodyGaussian
 
 

@@ -19,10 +19,14 @@ import numpy as np
 import torch
 
 from ..body.model import BodyModel, load_body_model
-from ..body.state import BodyState, ErrSlices
+from ..config import build, merge
+from ..body.state import ERR_DIM, BodyState, ErrSlices
 from ..errors import GloProError
 from ..models.gaussian import BodyGaussian
-from ..models.glopro import REACQUIRE_GAP, GloPro, GloProConfig, load_checkpoint, motion_only, save_checkpoint
+from ..models.checkpoint import load_checkpoint, save_checkpoint
+from ..models.filter import FilterConfig, FilterState
+from ..models.filter import step as filter_step
+from ..models.glopro import GloPro, GloProConfig
 from ..data.sequences import PersonTrack, load_tracks, sequence_files
 from .losses import LossWeights, beta_prior, nll, reprojection_terms
 from ..data.observations import Observations, load_observations
@@ -54,19 +58,13 @@ class TrainConfig:
 
     @classmethod
     def from_toml(cls, path: str | Path, overrides: dict | None = None) -> "TrainConfig":
+        """The file's tables over the defaults, ``overrides`` (nested, from ``--set``) on top."""
         path = Path(path)
         try:
-            d = tomllib.loads(path.read_text())
-        except (OSError, tomllib.TOMLDecodeError) as e:
+            d = tomllib.loads(path.read_text(encoding="utf-8-sig"))
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
             raise GloProError(f"cannot read training config ({e})", path) from None
-        d.update(overrides or {})
-        model = GloProConfig.from_dict(d.pop("model", {}))
-        loss = LossWeights(**d.pop("loss", {}))
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise GloProError(f"unknown keys {', '.join(sorted(unknown))}", path)
-        cfg = cls(**d, model=model, loss=loss)
+        cfg = build(cls, merge(d, overrides or {}), path)
         if cfg.stage not in STAGES:
             raise GloProError(f"unknown stage '{cfg.stage}' (expected {', '.join(STAGES)})", path)
         return cfg
@@ -87,7 +85,7 @@ def noisy_posterior(gt: BodyState, gen: torch.Generator) -> BodyGaussian:
     Gaussian's σ: a well-calibrated stand-in for a posterior."""
     B = gt.betas.shape[0]
     dtype = gt.betas.dtype
-    sig = torch.empty(B, 85, dtype=dtype)
+    sig = torch.empty(B, ERR_DIM, dtype=dtype)
     S = ErrSlices
     for name, (lo, hi) in _NOISE.items():
         sl = getattr(S, name)
@@ -95,7 +93,7 @@ def noisy_posterior(gt: BodyState, gen: torch.Generator) -> BodyGaussian:
         level = torch.exp(math.log(lo) + u * (math.log(hi) - math.log(lo)))
         jitter = torch.exp(0.3 * torch.randn(B, sl.stop - sl.start, generator=gen, dtype=dtype))
         sig[:, sl] = level * jitter
-    d = torch.randn(B, 85, generator=gen, dtype=dtype) * sig
+    d = torch.randn(B, ERR_DIM, generator=gen, dtype=dtype) * sig
     return BodyGaussian(gt.boxplus(d).normalized(), torch.log(sig**2))
 
 
@@ -127,7 +125,7 @@ class _Windows:
 def _stack_states(items: list[tuple[PersonTrack, int]], offset: int) -> tuple[BodyState, torch.Tensor]:
     """GT states (B) and T_WC (B,4,4) at frame start+offset of each window."""
     states = [_gather(t.gt_C, torch.tensor([s + offset])) for t, s in items]
-    st = BodyState(*(torch.cat([getattr(x, f) for x in states]) for f in ("betas", "theta", "r_CH", "q_CH")))
+    st = BodyState.cat(states)
     T = torch.stack([t.T_WC[s + offset] for t, s in items])
     return st.map(lambda a: a.float()), T.float()
 
@@ -157,7 +155,7 @@ def motion_loss(model: GloPro, items, cfg: TrainConfig, gen: torch.Generator) ->
         xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k)
         loss = loss + nll(xi_M, gt, deterministic=det).mean()
         unobserved = (r >= gap_start) & (r < gap_start + gap_len)
-        nxt = _select(unobserved, xi_M.detach(), noisy_posterior(gt, gen))
+        nxt = BodyGaussian.where(unobserved, xi_M.detach(), noisy_posterior(gt, gen))
         hist = hist[1:] + [as_input(nxt)]
         Ts = Ts[1:] + [T_k]
     return loss / cfg.rollout
@@ -178,55 +176,26 @@ def image_loss(model: GloPro, body: BodyModel, batch, cfg: TrainConfig) -> tuple
 
 
 def fusion_loss(model: GloPro, items, obs_by_track, cfg: TrainConfig, gen) -> torch.Tensor:
-    """Fusion / end-to-end stage: the causal recursion over a window (image prior when a
-    detection exists, motion prior from the last M posteriors, fusion), with random gaps in the
-    detections; NLL of every posterior."""
+    """Fusion / end-to-end stage: the filter step of inference (``models.filter``) unrolled over a
+    window, with random gaps in the detections; NLL of every posterior."""
     det = cfg.model.variant == "no-cov"
-    M = cfg.model.motion.history
-    hist: list[BodyGaussian] = []
-    Ts: list[torch.Tensor] = []
-    loss = 0.0
     B = len(items)
+    state = FilterState.empty(B, cfg.model.motion.history)
+    fcfg = FilterConfig()
+    loss = 0.0
     # a gap of 0-10 frames per window, somewhere after the first frames
     gap_start = torch.randint(2, cfg.window, (B,), generator=gen)
     gap_len = torch.randint(0, 11, (B,), generator=gen)
-    misses = torch.zeros(B, dtype=torch.long)
     for j in range(cfg.window):
         gt, T_k = _stack_states(items, j)
         frames = [s + j for _, s in items]
         o = Observations.batch([obs_by_track[(t.name, t.person)] for t, _ in items], frames, [t.intrinsics for t, _ in items])
         seen = o.found & ~((j >= gap_start) & (j < gap_start + gap_len))
-        xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k) if hist else None
         xi_I = model.image_model(o.image_input) if seen.any() else None
-        if xi_M is None:
-            post = xi_I
-        else:
-            unseen = motion_only(xi_M, hist[-1], Ts[-1], T_k)
-            fused = model.fusion(xi_I, xi_M) if xi_I is not None else unseen
-            post = _select(seen, fused, unseen)
-        loss = loss + nll(post, gt, deterministic=det).mean()
-        # as push_history at inference: a row seen again after a gap restarts its history
-        reacquired = seen & (misses >= REACQUIRE_GAP)
-        if reacquired.any():
-            hist = [_select(reacquired, post, h) for h in hist]
-            Ts = [torch.where(reacquired[:, None, None], T_k, T) for T in Ts]
-        misses = torch.where(seen, torch.zeros_like(misses), misses + 1)
-        hist = (hist + [post])[-M:]
-        Ts = (Ts + [T_k])[-M:]
+        post, valid, state = filter_step(model, state, xi_I, seen, T_k, fcfg)
+        # windows start at a detection and are shorter than max_age: every row has a posterior
+        loss = loss + nll(post, gt, deterministic=det)[valid].sum() / B
     return loss / cfg.window
-
-
-def _select(mask: torch.Tensor, a: BodyGaussian, b: BodyGaussian) -> BodyGaussian:
-    """Row-wise ``a`` where mask else ``b``."""
-
-    def pick(x, y):
-        m = mask.view(-1, *([1] * (x.dim() - 1)))
-        return torch.where(m, x, y)
-
-    return BodyGaussian(
-        BodyState(*(pick(getattr(a.mean, f), getattr(b.mean, f)) for f in ("betas", "theta", "r_CH", "q_CH"))),
-        pick(a.logvar, b.logvar),
-    )
 
 
 def _distributed() -> tuple[int, int]:

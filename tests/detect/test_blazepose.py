@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import skimage.data
 
-from glopro_cli.data.keypoints import BLAZEPOSE33
+from glopro_cli.keypoints import BLAZEPOSE33
 from glopro_cli.errors import GloProError
 
 L = {name: i for i, name in enumerate(BLAZEPOSE33)}

@@ -5,7 +5,7 @@ import pytest
 
 from glopro_cli.detect.detection import Detection
 from glopro_cli.detect.json_io import default_kp_cov, read_detections, write_detections
-from glopro_cli.data.keypoints import BLAZEPOSE_FROM_OPENPOSE18
+from glopro_cli.keypoints import BLAZEPOSE_FROM_OPENPOSE18
 from glopro_cli.detect.sources import BoxSource, DetectionsJsonSource, ThreeDPWSource
 from glopro_cli.errors import GloProError
 from glopro_cli.io.threedpw import Sequence3DPW

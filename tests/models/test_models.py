@@ -6,7 +6,8 @@ import torch
 from glopro_cli.geometry import se3
 from glopro_cli.models.fusion import kalman_fuse
 from glopro_cli.models.gaussian import BodyGaussian
-from glopro_cli.models.glopro import GloPro, GloProConfig, load_checkpoint, save_checkpoint
+from glopro_cli.models.checkpoint import load_checkpoint, save_checkpoint
+from glopro_cli.models.glopro import GloPro, GloProConfig
 from glopro_cli.models.image import HMRImageModel, ImageInput, ImageModelConfig, LiftImageModel
 from glopro_cli.models.layers import raw_to_state, state_to_raw
 from glopro_cli.models.motion import MotionModel

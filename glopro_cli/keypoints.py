@@ -3,7 +3,7 @@ their maps to each other and to the body model's 45 joints (``body.joints.JOINT_
 
 from __future__ import annotations
 
-from ..body.joints import JOINT_NAMES_45, N_JOINTS_45
+from .body.joints import JOINT_NAMES_45, N_JOINTS_45
 
 __all__ = [
     "BLAZEPOSE33", "N_BLAZEPOSE", "OPENPOSE18", "OPENPOSE18_FROM_45", "OPENPOSE18_TO_BLAZEPOSE33",

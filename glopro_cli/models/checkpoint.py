@@ -1,0 +1,83 @@
+"""GloPro checkpoints: the state dict and the resolved config as JSON, loadable with
+``torch.load(weights_only=True)``; shipped weights in fp16; image-model variants that share one
+motion model and fusion."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+
+import torch
+
+from ..errors import GloProError
+from ..options import check_device
+from .glopro import GloPro, GloProConfig
+
+CHECKPOINT_FORMAT = "glopro-checkpoint"
+SHARED_PARTS = ("motion_model.", "fusion.")  # what image-model variants share
+
+
+def save_checkpoint(
+    path: str | Path, model: GloPro, extra: dict | None = None, half: bool = False, share_from: str | Path | None = None
+) -> None:
+    """State dict + the resolved config as JSON (loadable with ``weights_only=True``);
+    ``half`` stores floating-point tensors as fp16 (shipped weights; loading makes them fp32).
+    ``share_from``: a checkpoint in the same folder whose motion model and fusion this one uses
+    (they act on Gaussians, so both image models share them); they are then not stored here,
+    only that file's name and sha256."""
+    from ..io.atomic import atomic_path
+    from ..paths import sha256_of
+
+    sd = model.state_dict()
+    shared = None
+    if share_from is not None:
+        share_from = Path(share_from)
+        shared = {"file": share_from.name, "sha256": sha256_of(share_from), "prefixes": list(SHARED_PARTS)}
+        sd = {k: v for k, v in sd.items() if not k.startswith(SHARED_PARTS)}
+    if half:
+        sd = {k: v.half() if v.is_floating_point() else v for k, v in sd.items()}
+    blob = {
+        "format": CHECKPOINT_FORMAT,
+        "config": json.dumps(model.cfg.to_dict()),
+        "shared": json.dumps(shared),
+        "state_dict": sd,
+        "extra": json.dumps(extra or {}),
+    }
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
+
+
+
+def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]:
+    from ..paths import sha256_of
+
+    path = Path(path)
+    if not path.is_file():
+        raise GloProError("checkpoint not found", path)
+    check_device(str(map_location))  # before torch.load blames the file for a missing GPU
+    try:
+        blob = torch.load(path, map_location=map_location, weights_only=True)
+        if not isinstance(blob, dict) or blob.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a GloPro checkpoint")
+        cfg = GloProConfig.from_dict(json.loads(blob["config"]))
+        model = GloPro(cfg)
+        sd = {k: v.float() if v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+        shared = json.loads(blob.get("shared", "null") or "null")
+        if shared:
+            src = path.parent / shared["file"]
+            if not src.is_file() or sha256_of(src) != shared["sha256"]:
+                raise ValueError(f"needs {shared['file']} (sha256 {shared['sha256'][:12]}…) beside it for its motion model and fusion")
+            other = torch.load(src, map_location=map_location, weights_only=True)["state_dict"]
+            sd.update({k: v.float() if v.is_floating_point() else v for k, v in other.items() if k.startswith(SHARED_PARTS)})
+        model.load_state_dict(sd)
+    except GloProError:
+        raise
+    except pickle.UnpicklingError:
+        # torch's message for a disallowed global spans lines and advises weights_only=False:
+        # never do that with a file from elsewhere
+        raise GloProError("not a GloPro checkpoint: it holds Python objects other than tensors, which are not loaded", path) from None
+    except Exception as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise GloProError(f"not a loadable GloPro checkpoint ({type(e).__name__}: {first})", path) from None
+    return model, json.loads(blob.get("extra", "{}"))

@@ -1,0 +1,93 @@
+"""The options several commands share, validated in one place: fixed sets as Enums (Typer
+shows and checks their values), free-form values (tiles, device) through one parser each."""
+
+from __future__ import annotations
+
+from enum import Enum
+
+from .errors import GloProError
+
+
+class ImageModel(str, Enum):
+    lift = "lift"  # 2D keypoints with covariances -> ξ_I
+    hmr = "hmr"  # RGB crops -> ξ_I
+
+
+class Variant(str, Enum):
+    full = "full"
+    no_world = "no-world"
+    no_cov = "no-cov"
+
+
+class EvalVariant(str, Enum):
+    full = "full"
+    no_world = "no-world"
+    no_cov = "no-cov"
+    all = "all"  # every variant and the box baseline
+
+
+class Dataset(str, Enum):
+    synth = "synth"
+    threedpw = "3dpw"
+
+
+class Boxes(str, Enum):
+    gt = "gt"  # each GT person localised from poses2d, landmarks measured by BlazePose
+    detector = "detector"  # the full pipeline: detector + tracker
+
+
+class Stage(str, Enum):
+    image = "image"
+    motion = "motion"
+    fusion = "fusion"
+    end2end = "end2end"
+
+
+class Prepare(str, Enum):
+    landmarks = "landmarks"
+    detector = "detector"
+    gt = "gt"
+    crops = "crops"
+
+
+class Camera(str, Enum):
+    static = "static"
+    follow = "follow"
+    orbit = "orbit"
+    handheld = "handheld"
+    mixed = "mixed"
+
+
+class Frame(str, Enum):
+    camera = "camera"
+    world = "world"
+
+
+def parse_tiles(value: str | int) -> str | int:
+    """``auto`` | ``off`` | a tile side in pixels (>= 32) -> the ``BlazePose(tiles=...)`` value."""
+    if isinstance(value, int):
+        return value
+    v = str(value).strip().lower()
+    if v in ("auto", "off"):
+        return v
+    try:
+        n = int(v)
+    except ValueError:
+        raise GloProError(f"--tiles must be auto, off or a tile side in pixels, got {value!r}") from None
+    if n < 32:
+        raise GloProError(f"--tiles must be at least 32 pixels, got {n}")
+    return n
+
+
+def check_device(device: str) -> str:
+    """Refuse a device this machine does not have, before anything is loaded onto it."""
+    import torch
+
+    kind, _, index = device.partition(":")
+    if kind not in ("cpu", "cuda") or (index and not index.isdigit()):
+        raise GloProError(f"--device must be cpu, cuda or cuda:N, got {device!r}")
+    if kind == "cuda" and not torch.cuda.is_available():
+        raise GloProError(f"--device {device}: this machine has no CUDA device (torch {torch.__version__}); use --device cpu")
+    if kind == "cuda" and index and int(index) >= torch.cuda.device_count():
+        raise GloProError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    return device
