@@ -15,6 +15,7 @@ from rich.console import Console
 
 from . import __version__
 from .errors import GloProError
+from .options import Boxes, Camera, Dataset, EvalVariant, Frame, ImageModel, Prepare, Stage
 
 err = Console(stderr=True, markup=False, soft_wrap=True)  # user text (paths, file contents) is never markup
 # ("[fx 0 cx]" stays), and a message stays one line however long its paths are
@@ -41,24 +42,47 @@ OverwriteOpt = typer.Option(
 )
 
 
+def _tiles(value: str):
+    """--tiles, checked while parsing (auto | off | N >= 32)."""
+    from .options import parse_tiles
+
+    try:
+        return parse_tiles(value)
+    except GloProError as e:
+        raise typer.BadParameter(str(e).removeprefix("--tiles ")) from None
+
+
+def _device(value: str) -> str:
+    """--device, checked while parsing: a device this machine has."""
+    from .options import check_device
+
+    try:
+        return check_device(value)
+    except GloProError as e:
+        raise typer.BadParameter(str(e)) from None
+
+
 def _body_model_file(path: Optional[Path]) -> Path:
     from .body.model import default_model_path
 
     return path if path is not None else default_model_path()
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(__version__)
+        raise typer.Exit()
+
+
 @app.callback()
 def _root(
     debug: bool = typer.Option(False, "--debug", help="Show tracebacks for errors."),
-    version: bool = typer.Option(False, "--version", help="Print the version and exit."),
+    version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True, help="Print the version and exit."),
 ):
     _DEBUG["on"] = debug
     import torch
 
     torch.set_flush_denormal(True)  # denormal floats slow CPU kernels by an order of magnitude
-    if version:
-        typer.echo(__version__)
-        raise typer.Exit()
 
 
 @body_app.command("info")
@@ -117,7 +141,7 @@ def synth(
     sequences: int = typer.Option(1, "--sequences", min=1, help="Number of sequences."),
     frames: int = typer.Option(300, "--frames", min=2, help="Frames per sequence (30 fps)."),
     persons: int = typer.Option(2, "--persons", min=1, max=6, help="People per sequence."),
-    camera: str = typer.Option("mixed", "--camera", help="static | follow | orbit | handheld | mixed."),
+    camera: Camera = typer.Option(Camera.mixed, "--camera", help="Camera rig (mixed: drawn per sequence)."),
     resolution: Optional[str] = typer.Option(None, "--resolution", help="WxH, e.g. 640x480 (default: drawn per sequence)."),
     split: str = typer.Option("train", "--split", help="3DPW split folder under sequenceFiles/."),
     seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives identical files."),
@@ -134,10 +158,8 @@ def synth(
     from .io.outputs import claim_output
     from .synth.scene import SynthConfig, make_sequence
 
-    if camera not in ("static", "follow", "orbit", "handheld", "mixed"):
-        raise typer.BadParameter(f"unknown camera {camera!r}", param_hint="--camera")
     cfg = SynthConfig(
-        sequences=sequences, frames=frames, persons=persons, camera=camera, resolution=_resolution(resolution),
+        sequences=sequences, frames=frames, persons=persons, camera=camera.value, resolution=_resolution(resolution),
         split=split, seed=seed, images=not no_images, occluders=occluders, prefix=prefix,
     )  # fmt: skip
     model = load_body_model()
@@ -156,10 +178,10 @@ def synth(
 @app.command("train")
 def train_cmd(
     config: Path = typer.Option(Path("configs/default.toml"), "--config", "-c", help="Training config (TOML)."),
-    stage: Optional[str] = typer.Option(None, "--stage", help="image | motion | fusion | end2end (overrides the config)."),
-    dataset: str = typer.Option("synth", "--dataset", help="synth | 3dpw (the layout is the same)."),
+    stage: Optional[Stage] = typer.Option(None, "--stage", help="The training stage (overrides the config)."),
+    dataset: Dataset = typer.Option(Dataset.synth, "--dataset", help="3DPW or the synthetic data (the layout is the same)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
-    prepare: Optional[str] = typer.Option(None, "--prepare", help="Only build a cache: landmarks | detector | gt observations, or crops (hmr)."),
+    prepare: Optional[Prepare] = typer.Option(None, "--prepare", help="Only build a cache: landmarks, detector or gt observations, or crops (hmr)."),
     set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 or --set model.motion.history=8 (repeatable)."),
     print_config: bool = typer.Option(False, "--print-config", help="Print the resolved config as JSON on stdout and exit."),
 ):
@@ -170,10 +192,10 @@ def train_cmd(
 
     overrides = parse_overrides(set_)
     if stage:
-        overrides["stage"] = stage
+        overrides["stage"] = stage.value
     if root is not None:
         overrides["data_root"] = str(root)
-    if dataset == "3dpw" and root is None:
+    if dataset is Dataset.threedpw and root is None:
         raise typer.BadParameter("--dataset 3dpw needs --root /path/to/3DPW", param_hint="--root")
     cfg = TrainConfig.from_toml(config, overrides)
     if print_config:
@@ -184,10 +206,10 @@ def train_cmd(
 
         splits = (cfg.train_split, cfg.val_split)
         with _progress() as bar:
-            if prepare == "crops":
+            if prepare is Prepare.crops:
                 ensure_crops(cfg.data_root, splits, cfg.model.image.crop_size, cfg.observations, progress=_bar_progress(bar))
             else:
-                ensure_observations(cfg.data_root, splits, prepare, seed=cfg.seed, progress=_bar_progress(bar))
+                ensure_observations(cfg.data_root, splits, prepare.value, seed=cfg.seed, progress=_bar_progress(bar))
         return
     import contextlib
     import os
@@ -217,6 +239,37 @@ def _bar_progress(bar):
     return start
 
 
+class _LazyBar:
+    """A rich progress display that starts at its first use: ``step(message)`` advances a
+    spinner task, ``tasks(label, total)`` adds a counted task and returns its advance()."""
+
+    def __init__(self):
+        self.bar = None
+        self.main = None
+
+    def _start(self):
+        if self.bar is None:
+            self.bar = _progress()
+            self.bar.start()
+        return self.bar
+
+    def step(self, message: str) -> None:
+        bar = self._start()
+        if self.main is None:
+            self.main = bar.add_task(message, total=None)
+        bar.update(self.main, description=message, advance=1)
+
+    def tasks(self, label: str, total: int):
+        return _bar_progress(self._start())(label, total)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.stop()
+
+
 def _progress():
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
@@ -229,17 +282,16 @@ def detect(
     out: Path = typer.Option(..., "--out", "-o", help="Output detections JSON."),
     every: int = typer.Option(1, "--every", min=1, help="Process every N-th frame (others are absent from the JSON)."),
     max_people: int = typer.Option(8, "--max-people", min=1, help="At most this many people per frame."),
-    tiles: str = typer.Option("auto", "--tiles", help="auto | off | N: detector tiles down to N pixels (for small people)."),
+    tiles: str = typer.Option("auto", "--tiles", callback=_tiles, help="Detector tiling: auto, off, or N (tiles down to N pixels, for small people)."),
     overwrite: bool = OverwriteOpt,
 ):
     """Person boxes and 33 BlazePose keypoints with covariances per frame, as a detections JSON."""
-    from .detect.run import detect_video, parse_tiles
+    from .detect.run import detect_video
     from .io.outputs import claim_output
 
-    tiles_value = parse_tiles(tiles)
     with claim_output(out, [video], overwrite), _progress() as bar:
         task = bar.add_task(f"detect {video.name}", total=None)
-        summary = detect_video(video, out, every=every, max_people=max_people, tiles=tiles_value,
+        summary = detect_video(video, out, every=every, max_people=max_people, tiles=tiles,
                                start=lambda n: bar.update(task, total=n or None),
                                advance=lambda n: bar.advance(task, n))  # fmt: skip
     err.print(f"wrote {out} ({summary['processed']} frames, {summary['detections']} detections)")
@@ -269,7 +321,7 @@ def models_list(as_json: bool = typer.Option(False, "--json", help="Print JSON i
         typer.echo(f"{r['name']:28s} {r['size']:>10d} bytes  {state:16s} {r['path']}")
 
 
-export_app = typer.Typer(help="Export a tracks file: PLY meshes, smplx-ready NPZ.", no_args_is_help=True)
+export_app = typer.Typer(help="Export a tracks file: PLY meshes, smplx-ready NPZ, BVH, glTF, a Rerun recording.", no_args_is_help=True)
 app.add_typer(export_app, name="export")
 
 
@@ -321,17 +373,17 @@ def track_cmd(
     out_dir: Path = typer.Option(Path("."), "--out-dir", help="With --manifest: folder for relative outputs."),
     shard: str = typer.Option("0/1", "--shard", help="With --manifest: run rows i, i+n, ... (i/n); finished outputs are skipped."),
     out: Path = typer.Option(Path("tracks.h5"), "--out", "-o", help="Output tracks file (HDF5)."),
-    image_model: str = typer.Option("lift", "--image-model", help="lift (2D keypoints) | hmr (RGB crops)."),
+    image_model: ImageModel = typer.Option(ImageModel.lift, "--image-model", help="lift (2D keypoints) or hmr (RGB crops)."),
     weights: Optional[Path] = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_<image-model>.pt)."),
     body_model: Optional[Path] = typer.Option(None, "--body-model", help="SMPL .pkl/.npz (default: the open model)."),
-    device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+    device: str = typer.Option("cpu", "--device", callback=_device, help="cpu, cuda or cuda:N."),
     fps: Optional[float] = typer.Option(None, "--fps", help="Frame rate (default: the container's)."),
     start_time: Optional[float] = typer.Option(None, "--start-time", help="Timestamp of frame 0 in the trajectory's clock (default: its first pose)."),
     time_offset: float = typer.Option(0.0, "--time-offset", help="Seconds added to every frame timestamp."),
     pose_tolerance: float = typer.Option(0.05, "--pose-tolerance", help="Seconds a frame may lie outside the trajectory."),
     static_camera: bool = typer.Option(False, "--static-camera", help="No trajectory: the camera is fixed (T_WC = I)."),
     detections: Optional[Path] = typer.Option(None, "--detections", help="Detections JSON (skips the detector)."),
-    tiles: str = typer.Option("auto", "--tiles", help="Detector tiling: auto | off | N."),
+    tiles: str = typer.Option("auto", "--tiles", callback=_tiles, help="Detector tiling: auto, off, or N (tiles down to N pixels, for small people)."),
     max_people: int = typer.Option(8, "--max-people", min=1, help="Most people per frame."),
     max_age: Optional[int] = typer.Option(None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
@@ -341,10 +393,8 @@ def track_cmd(
     """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
     from .tracking.run import TrackOptions, run_manifest, run_track
 
-    if image_model not in ("lift", "hmr"):
-        raise typer.BadParameter(f"unknown image model {image_model!r}", param_hint="--image-model")
     opts = TrackOptions(
-        image_model=image_model, weights=str(weights) if weights else None,
+        image_model=image_model.value, weights=str(weights) if weights else None,
         body_model=str(body_model) if body_model else None, device=device, fps=fps, start_time=start_time,
         time_offset=time_offset, pose_tolerance=pose_tolerance, static_camera=static_camera,
         detections=str(detections) if detections else None, tiles=tiles, max_people=max_people,
@@ -378,7 +428,7 @@ def export_ply_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:END frame range (END excluded)."),
     tracks: Optional[str] = typer.Option(None, "--tracks", help="Comma-separated track ids."),
-    frame: str = typer.Option("camera", "--frame", help="camera | world coordinates."),
+    frame: Frame = typer.Option(Frame.camera, "--frame", help="Camera or world coordinates."),
     vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the colour scale in metres (default: 99th percentile)."),
     body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
     overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (meshes of the same names are replaced)."),
@@ -397,7 +447,7 @@ def export_ply_cmd(
     from .io.outputs import claim_output
 
     with claim_output(out, [tracks_file, _body_model_file(body_model)], overwrite, folder=True):
-        n = export_ply(read_tracks(tracks_file), load_body_model(body_model), out, _frames_range(frames), ids, frame, vmax)
+        n = export_ply(read_tracks(tracks_file), load_body_model(body_model), out, _frames_range(frames), ids, frame.value, vmax)
     err.print(f"wrote {n} meshes and legend.png to {out}")
 
 
@@ -415,6 +465,63 @@ def export_npz_cmd(
     with claim_output(out, [tracks_file], overwrite):
         n = export_npz(read_tracks(tracks_file), out)
     err.print(f"wrote {n} tracks to {out}")
+
+
+def _export_animation(kind: str, tracks_file: Path, out: Path, frame: Frame, body_model: Optional[Path], overwrite: bool) -> None:
+    from .body.model import load_body_model
+    from .io.hdf5_tracks import read_tracks
+    from .io.outputs import claim_output
+
+    if kind == "bvh":
+        from .io.export_bvh import export_bvh as export
+    else:
+        from .io.export_gltf import export_gltf as export
+    data = read_tracks(tracks_file)  # before the folder exists: a bad input leaves nothing behind
+    body = load_body_model(body_model)
+    with claim_output(out, [tracks_file, _body_model_file(body_model)], overwrite, folder=True):
+        n = export(data, body, out, frame.value)
+    err.print(f"wrote {n} .{'bvh' if kind == 'bvh' else 'glb'} files to {out}")
+
+
+@export_app.command("bvh")
+def export_bvh_cmd(
+    tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (track<id>.bvh)."),
+    frame: Frame = typer.Option(Frame.world, "--frame", help="World (root path in W) or camera coordinates."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."),
+):
+    """One BVH skeleton animation per track: metres, degrees, one frame per video frame."""
+    _export_animation("bvh", tracks_file, out, frame, body_model, overwrite)
+
+
+@export_app.command("gltf")
+def export_gltf_cmd(
+    tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output folder (track<id>.glb)."),
+    frame: Frame = typer.Option(Frame.world, "--frame", help="World or camera coordinates."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."),
+):
+    """One skinned, animated body mesh per track (.glb for Blender, three.js, ...)."""
+    _export_animation("gltf", tracks_file, out, frame, body_model, overwrite)
+
+
+@export_app.command("rrd")
+def export_rrd_cmd(
+    tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Output Rerun recording (.rrd); open it with `rerun run.rrd`."),
+    video: Optional[Path] = typer.Option(None, "--video", help="The tracked video: its frames are shown in the camera frustum."),
+    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the mesh colour scale in metres (default: 99th percentile)."),
+    overwrite: bool = OverwriteOpt,
+):
+    """A Rerun recording: camera path and frustum (with the video), meshes coloured by positional
+    std, the 45 joints with 1-σ ellipsoids, observed/predicted, on the video's timeline."""
+    from .io.export_rrd import export_rrd_file
+
+    n = export_rrd_file(tracks_file, out, video, body_model, vmax, overwrite)
+    err.print(f"wrote {out}: {n} tracks (open it with: rerun {out})")
 
 
 @app.command("render")
@@ -444,12 +551,12 @@ def render_cmd(
 
 @app.command("eval")
 def eval_cmd(
-    dataset: str = typer.Option("synth", "--dataset", help="3dpw | synth (one loader for both)."),
+    dataset: Dataset = typer.Option(Dataset.synth, "--dataset", help="3DPW or the synthetic data (one loader for both)."),
     root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (3DPW layout)."),
     split: str = typer.Option("test", "--split", help="Split under sequenceFiles/."),
-    boxes: str = typer.Option("gt", "--boxes", help="gt: each GT person localised from poses2d, landmarks measured by BlazePose; detector: the full tracker."),
-    image_model: str = typer.Option("lift", "--image-model", help="lift | hmr."),
-    variant: str = typer.Option("all", "--variant", help="full | no-world | no-cov | all (with the box baseline)."),
+    boxes: Boxes = typer.Option(Boxes.gt, "--boxes", help="gt: each GT person localised from poses2d, landmarks measured by BlazePose; detector: the full tracker."),
+    image_model: ImageModel = typer.Option(ImageModel.lift, "--image-model", help="lift (2D keypoints) or hmr (RGB crops)."),
+    variant: EvalVariant = typer.Option(EvalVariant.all, "--variant", help="A variant, or all (with the box baseline)."),
     weights_dir_: Optional[Path] = typer.Option(None, "--weights-dir", help="Folder with glopro_<model>[_<variant>].pt."),
     smpl_dir: Optional[Path] = typer.Option(None, "--smpl-dir", help="Folder with SMPL_{MALE,FEMALE,NEUTRAL}.pkl: real 3DPW's GT meshes by gender."),
     tracks: Optional[Path] = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
@@ -458,79 +565,19 @@ def eval_cmd(
     overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."),
 ):
     """Run the causal tracker on a benchmark (or evaluate a tracks file) and write CSV/Markdown/PNG reports."""
-    from rich.progress import Progress
-
-    from .body.model import load_body_model
     from .eval.report import write_reports
-    from .eval.runner import evaluate_split, evaluate_tracks_file, evaluate_with_tracker
-
-    if dataset not in ("synth", "3dpw"):
-        raise typer.BadParameter("expected synth or 3dpw", param_hint="--dataset")
+    from .eval.runner import run_evaluation
     from .io.outputs import claim_output
 
-    with claim_output(out, [root, tracks, gt, weights_dir_, smpl_dir], overwrite, folder=True):
-        body = load_body_model()  # predictions: the body model the networks were trained with
-        gt_bodies = _gendered_models(smpl_dir) if smpl_dir else None
-        if tracks is not None:
-            if gt is None:
-                raise typer.BadParameter("--tracks needs --gt sequence.pkl", param_hint="--gt")
-            rows = evaluate_tracks_file(body, tracks, gt)
-        else:
-            if root is None:
-                raise typer.BadParameter("--root is required (or --tracks with --gt)", param_hint="--root")
-            if boxes not in ("gt", "detector"):
-                raise typer.BadParameter("expected gt or detector", param_hint="--boxes")
-            variants = _eval_variants(image_model, variant, weights_dir_)
-            with Progress(console=err) as bar:
-                task = bar.add_task("evaluating", total=None)
-                step = lambda m: bar.update(task, description=m, advance=1)  # noqa: E731
-                if boxes == "detector":
-                    out.mkdir(parents=True, exist_ok=True)
-                    rows = evaluate_with_tracker(root, split, body, variants, out, progress=step)
-                else:
-                    from .data.caches import ensure_observations
-
-                    ensure_observations(root, [split], "landmarks", progress=_bar_progress(bar))
-                    rows = evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)
+    bar = _LazyBar()  # appears at the first progress: an error before any work stays one line
+    with claim_output(out, [root, tracks, gt, weights_dir_, smpl_dir], overwrite, folder=True), bar:
+        rows = run_evaluation(out, root, split, boxes.value, image_model.value, variant.value, weights_dir_, smpl_dir,
+                              tracks, gt, step=bar.step, cache_progress=bar.tasks)  # fmt: skip
         if not rows:
             raise GloProError("nothing was evaluated (no person with enough frames)")
         summary = write_reports(rows, out)
-        err.print(summary.to_string(float_format=lambda v: f"{v:.2f}"), highlight=False)
-        typer.echo(json.dumps({"report": str(out), "rows": len(rows)}))
-
-
-def _gendered_models(smpl_dir: Path) -> dict:
-    """The GT body models of real 3DPW by gender: SMPL_{MALE,FEMALE,NEUTRAL}.pkl (or .npz)."""
-    from .body.model import load_body_model
-
-    out = {}
-    for g, name in (("m", "MALE"), ("f", "FEMALE"), ("n", "NEUTRAL")):
-        for ext in (".pkl", ".npz"):
-            p = smpl_dir / f"SMPL_{name}{ext}"
-            if p.is_file():
-                out[g] = load_body_model(p)
-                break
-    if not out:
-        raise GloProError("expected SMPL_MALE / SMPL_FEMALE / SMPL_NEUTRAL (.pkl or .npz) in --smpl-dir", smpl_dir)
-    return out
-
-
-def _eval_variants(image_model: str, variant: str, wdir: Optional[Path]) -> dict:
-    from .paths import weights_dir
-
-    wdir = wdir or weights_dir()
-    names = ["full", "no-world", "no-cov"] if variant == "all" else [variant]
-    if image_model == "hmr" and variant == "all":
-        names = ["full"]  # the hmr model is shipped for the full variant only
-    out = {}
-    for v in names:
-        p = wdir / (f"glopro_{image_model}.pt" if v == "full" else f"glopro_{image_model}_{v}.pt")
-        if not p.is_file():
-            raise GloProError(f"no weights for variant {v}", p)
-        out[v] = p
-    if variant == "all":
-        out["box-baseline"] = None
-    return out
+    err.print(summary.to_string(float_format=lambda v: f"{v:.2f}"), highlight=False)
+    typer.echo(json.dumps({"report": str(out), "rows": len(rows)}))
 
 
 @app.command("bench")
@@ -542,9 +589,9 @@ def bench_cmd(
 ):
     """Per-stage speed and memory, the sampling baseline, and scaling with people and frames."""
     from .eval.bench import run_bench
-    from .tracking.run import default_weights
+    from .paths import weights_file
 
-    res = run_bench(weights or default_weights("lift"), video, samples=samples, log=lambda m: err.print(m))
+    res = run_bench(weights or weights_file("lift"), video, samples=samples, log=lambda m: err.print(m))
     if as_json:
         typer.echo(json.dumps(res))
     else:
@@ -553,16 +600,39 @@ def bench_cmd(
 
 
 def main() -> None:
-    """Entry point: click handles usage errors (exit 2); GloProError becomes one line + exit 2."""
+    """Entry point. A usage error (a bad option value, a missing argument) and a GloProError each
+    become one plain line on stderr and exit code 2 (GloProInterrupted: 130); --debug shows the
+    traceback of a GloProError instead."""
     try:
-        app()
+        from typer._click.exceptions import ClickException  # typer >= 0.16 vendors click
+    except ImportError:  # pragma: no cover - older typer depends on click
+        from click.exceptions import ClickException
+
+    try:
+        code = typer.main.get_command(app).main(prog_name="glopro", standalone_mode=False)
     except GloProError as e:
         if _DEBUG["on"]:
             raise
-        one_line = " ".join(ln.strip() for ln in str(e).splitlines() if ln.strip())  # e.g. torch's multi-line reasons
-        err.print("error: ", style="red", end="")
-        err.print(one_line, highlight=False, soft_wrap=True)
+        _error_line(str(e))
         sys.exit(e.exit_code)
+    except ClickException as e:
+        if type(e).__name__ == "NoArgsIsHelpError":  # `glopro` or `glopro body` alone: the help
+            err.print(e.ctx.get_help() if e.ctx else str(e))
+        else:
+            where = f"{e.ctx.command_path}: " if getattr(e, "ctx", None) else ""
+            hint = f" (see {e.ctx.command_path} --help)" if getattr(e, "ctx", None) else ""
+            _error_line(f"{where}{e.format_message()}{hint}")
+        sys.exit(e.exit_code)
+    except typer.Abort:
+        _error_line("aborted")
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+def _error_line(message: str) -> None:
+    one_line = " ".join(ln.strip() for ln in message.splitlines() if ln.strip())  # e.g. torch's multi-line reasons
+    err.print("error: ", style="red", end="")
+    err.print(one_line, highlight=False, soft_wrap=True)
 
 
 if __name__ == "__main__":

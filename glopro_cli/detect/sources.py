@@ -146,3 +146,11 @@ class ThreeDPWSource:
             if d is not None:
                 out.append(d)
         return out
+
+
+def strongest(dets: list[Detection], max_people: int) -> list[Detection]:
+    """At most ``max_people`` detections, the highest-scoring (``--max-people``, for every box
+    source)."""
+    if len(dets) <= max_people:
+        return dets
+    return sorted(dets, key=lambda d: -d.score)[:max_people]

@@ -162,7 +162,8 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
 
     # -- HDF5 write ----------------------------------------------------------------------------------
     from ..io.hdf5_tracks import TracksWriter
-    from ..tracking.run import rows_to_fields
+    from ..io.tracks_codec import encode
+    from ..tracking.run import track_rows
     from ..tracking.tracker import FrameResult
 
     ts = np.arange(200) / 30.0
@@ -170,7 +171,7 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     with tempfile.TemporaryDirectory() as tmp:
         w = TracksWriter(Path(tmp) / "b.h5", {"bench": True})
         t0 = time.perf_counter()
-        w.add_rows(0, rows_to_fields(body, rows, ts))  # as `track` does: one batch per flush
+        w.add_rows(0, encode(body, track_rows(rows), ts))  # as `track` does: one batch per flush
         w.checkpoint(100, {"bench": torch.zeros(1)})
         out["hdf5_write_ms_per_row"] = 1000 * (time.perf_counter() - t0) / 100
         w.finish(100)

@@ -48,17 +48,13 @@ def predict_sequence(
     given, every person is one track from its first observation), frame by frame.
     ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
     counts as unobserved. Returns one prediction per person, in the order of ``tracks``."""
-    from ..tracking.run import relative_to, world_origin
     from ..tracking.tracker import Tracker, TrackerConfig, tracking_numerics
 
     N, P = tracks[0].n_frames, len(tracks)
     tracker = Tracker(model, body, tracks[0].intrinsics, TrackerConfig(min_hits=1, min_det_score=0.0, association="given"))
     rows: list[dict[int, BodyGaussian]] = [{} for _ in range(P)]
     observed = np.zeros((P, N), bool)
-    # the camera poses relative to the first one's position, as `glopro track` hands them over
-    T_all = tracks[0].T_WC.numpy()
-    origin = world_origin(T_all, np.ones(N, bool))
-    T_WC = np.stack([relative_to(T, origin) for T in T_all])
+    T_WC = tracks[0].T_WC.numpy()
     t0 = time.perf_counter()
     with tracking_numerics():  # the float results of `glopro track`
         _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed)
@@ -238,20 +234,19 @@ def evaluate_split(
 def predictions_from_tracks(data: dict, tracks: list[PersonTrack]) -> dict[int, PersonPrediction]:
     """Match the tracks of a tracks file to the GT persons (greedy on the mean image distance of
     the root over shared frames) and turn each matched track into a PersonPrediction."""
-    from ..io.exports import track_states
     from ..geometry.camera import project
+    from ..io.tracks_codec import decode_file
 
     N = tracks[0].n_frames
+    decoded = decode_file(data)
     cand = []
-    for tid, tr in data["tracks"].items():
-        fi = tr["frame_index"]
+    for tid, tr in decoded.items():
+        ok = tr.frame_index < N
+        if not ok.any():
+            continue
         for p, t in enumerate(tracks):
-            ok = fi < N
-            if not ok.any():
-                continue
-            K = t.K
-            uv_p = project(torch.as_tensor(tr["camera/root"][ok], dtype=torch.float64), K)
-            uv_g = project(t.gt_C.r_CH[fi[ok]], K)
+            uv_p = project(tr.state.r_CH[torch.as_tensor(ok)].double(), t.K)
+            uv_g = project(t.gt_C.r_CH[tr.frame_index[ok]], t.K)
             cand.append((float((uv_p - uv_g).norm(dim=-1).mean()), tid, p))
     out: dict[int, PersonPrediction] = {}
     used = set()
@@ -259,19 +254,15 @@ def predictions_from_tracks(data: dict, tracks: list[PersonTrack]) -> dict[int, 
         if p in out or tid in used or d > 100:
             continue
         used.add(tid)
-        tr = data["tracks"][tid]
-        rows = np.arange(len(tr["frame_index"]))
-        st, var = track_states(tr, rows)
-        nanst = BodyState(*(torch.full((N, *a.shape[1:]), float("nan"), dtype=torch.float64) for a in (st.betas, st.theta, st.r_CH, st.q_CH)))
-        lv = torch.full((N, ERR_DIM), float("nan"), dtype=torch.float64)
-        fi = tr["frame_index"]
-        for f_, a, b in zip(("betas", "theta", "r_CH", "q_CH"), (nanst.betas, nanst.theta, nanst.r_CH, nanst.q_CH),
-                            (st.betas, st.theta, st.r_CH, st.q_CH)):  # fmt: skip
+        tr = decoded[tid].select(decoded[tid].frame_index < N)
+        g = BodyGaussian.nan(N, dtype=torch.float64)
+        fi = torch.as_tensor(tr.frame_index)
+        for a, b in zip((g.mean.betas, g.mean.theta, g.mean.r_CH, g.mean.q_CH), (tr.state.betas, tr.state.theta, tr.state.r_CH, tr.state.q_CH)):
             a[fi] = b.double()
-        lv[fi] = torch.log(var.double().clamp_min(1e-12))
+        g.logvar[fi] = torch.log(tr.var.double().clamp_min(1e-12))
         observed = np.zeros(N, bool)
-        observed[fi] = tr["observed"]
-        out[p] = PersonPrediction(BodyGaussian(nanst, lv), observed, 0.0)
+        observed[tr.frame_index] = tr.observed
+        out[p] = PersonPrediction(g, observed, 0.0)
     return out
 
 
@@ -315,3 +306,59 @@ def evaluate_with_tracker(
             run_track(video, out, side / "intrinsics.json", side / "traj.txt", TrackOptions(weights=str(w)))
             rows += evaluate_tracks_file(body, out, f, variant=name)
     return rows
+
+
+def variant_weights(image_model: str, variant: str, folder: Path | None = None) -> dict[str, Path | None]:
+    """The checkpoints ``--variant`` asks for (``all``: the three variants and the box baseline,
+    whose weights are None; the hmr model is shipped for the full variant only)."""
+    from ..paths import weights_file
+
+    names = ["full", "no-world", "no-cov"] if variant == "all" else [variant]
+    if image_model == "hmr" and variant == "all":
+        names = ["full"]
+    out: dict[str, Path | None] = {}
+    for v in names:
+        p = weights_file(image_model, v, folder)
+        if not p.is_file():
+            raise GloProError(f"no weights for variant {v}", p)
+        out[v] = p
+    if variant == "all":
+        out["box-baseline"] = None
+    return out
+
+
+def run_evaluation(
+    out: Path,
+    root: Path | None = None,
+    split: str = "test",
+    boxes: str = "gt",
+    image_model: str = "lift",
+    variant: str = "all",
+    weights_dir: Path | None = None,
+    smpl_dir: Path | None = None,
+    tracks: Path | None = None,
+    gt: Path | None = None,
+    step: Callable[[str], None] | None = None,
+    cache_progress=None,
+) -> list[dict]:
+    """`glopro eval`: a tracks file against its GT sequence (``tracks`` and ``gt``), or the
+    split of a 3DPW-layout dataset with GT boxes (the tracker with given association) or with
+    the detector (the whole `glopro track` pipeline). Returns the metric rows."""
+    from ..body.model import load_body_model, load_gendered_models
+
+    body = load_body_model()  # predictions: the body model the networks were trained with
+    if tracks is not None:
+        if gt is None:
+            raise GloProError("--tracks needs --gt sequence.pkl")
+        return evaluate_tracks_file(body, tracks, gt)
+    if root is None:
+        raise GloProError("--root is required (or --tracks with --gt)")
+    gt_bodies = load_gendered_models(smpl_dir) if smpl_dir else None
+    variants = variant_weights(image_model, variant, weights_dir)
+    if boxes == "detector":
+        out.mkdir(parents=True, exist_ok=True)
+        return evaluate_with_tracker(root, split, body, variants, out, progress=step)
+    from ..data.caches import ensure_observations
+
+    ensure_observations(root, [split], "landmarks", progress=cache_progress)
+    return evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)

@@ -11,22 +11,13 @@ import torch
 
 from ..body.model import BodyModel
 from ..body.propagation import propagate_vertices
-from ..body.state import BodyState
 from ..errors import GloProError
 from ..geometry.rotations import quat_to_rotvec
 from .atomic import atomic_path
 from .mesh import write_ply
+from .tracks_codec import decode_file
 
 COLORMAP = cv2.COLORMAP_TURBO
-
-
-def track_states(track: dict, rows: np.ndarray) -> tuple[BodyState, torch.Tensor]:
-    """Camera-frame states (R) and 85 variances (R,85) of the chosen rows of a track."""
-    c = {k.split("/", 1)[1]: torch.as_tensor(v[rows]) for k, v in track.items() if k.startswith("camera/")}
-    state = BodyState(c["betas"], c["body_pose"], c["root"], c["global_orient"])
-    R = len(rows)
-    var = torch.cat([c["betas_var"], c["body_pose_var"].reshape(R, 69), c["transl_var"], c["global_orient_var"]], 1)
-    return state, var
 
 
 def vertex_std(cov: torch.Tensor) -> torch.Tensor:
@@ -72,29 +63,29 @@ def export_ply(
     if frame not in ("camera", "world"):
         raise GloProError(f"--frame must be camera or world, not '{frame}'")
     jobs = []
-    for tid, tr in data["tracks"].items():
+    for tid, tr in decode_file(data).items():
         if tracks is not None and tid not in tracks:
             continue
-        fi = tr["frame_index"]
+        fi = tr.frame_index
         sel = np.ones(len(fi), bool) if frames is None else (fi >= frames[0]) & (fi < frames[1])
         if sel.any():
-            jobs.append((tid, tr, np.nonzero(sel)[0]))
+            jobs.append((tid, tr.select(np.nonzero(sel)[0])))
     results = []
-    for tid, tr, rows in jobs:
-        for chunk in np.array_split(rows, max(1, len(rows) // 32)):
-            state, var = track_states(tr, chunk)
+    for tid, tr in jobs:
+        for chunk in np.array_split(np.arange(len(tr)), max(1, len(tr) // 32)):
+            rows = tr.select(chunk)
             with torch.inference_mode():
-                verts, cov = propagate_vertices(body, state.map(lambda a: a.float()), var.float())
+                verts, cov = propagate_vertices(body, rows.state.map(lambda a: a.float()), rows.var.float())
             if frame == "world":
-                T = torch.as_tensor(data["frames"]["T_WC"][tr["frame_index"][chunk]], dtype=torch.float64)
+                T = torch.as_tensor(rows.T_WC, dtype=torch.float64)
                 if not torch.isfinite(T).all():
                     raise GloProError("some frames have no camera pose: export them with --frame camera")
                 R, t = T[:, :3, :3], T[:, :3, 3]
                 verts = verts.double() @ R.transpose(1, 2) + t[:, None]  # float64: far-away origins
                 cov = R[:, None] @ cov.double() @ R[:, None].transpose(-1, -2)
             std = vertex_std(cov).numpy()
-            for j, r in enumerate(chunk):
-                results.append((tid, int(tr["frame_index"][r]), bool(tr["observed"][r]), verts[j].numpy(), std[j]))
+            for j in range(len(rows)):
+                results.append((tid, int(rows.frame_index[j]), bool(rows.observed[j]), verts[j].numpy(), std[j]))
     if not results:
         raise GloProError("nothing to export: no track has rows in the chosen frames")
     out_dir.mkdir(parents=True, exist_ok=True)  # only now that there is something to write
@@ -114,16 +105,17 @@ def export_npz(data: dict, out: Path) -> int:
     """smplx-ready parameters per track: ``track<id>_{camera,world}_{global_orient, body_pose,
     betas, transl}`` (axis-angle, SMPL's transl) plus ``track<id>_frame_index``."""
     arrays = {}
-    for tid, tr in data["tracks"].items():
+    for tid, tr in decode_file(data).items():
         p = f"track{tid:03d}"
-        arrays[f"{p}_frame_index"] = tr["frame_index"]
-        T = len(tr["frame_index"])
+        arrays[f"{p}_frame_index"] = tr.frame_index
+        body_pose = quat_to_rotvec(tr.state.theta).numpy().reshape(len(tr), 69)
+        orient = {"camera": tr.state.q_CH.numpy(), "world": tr.world["global_orient"]}
+        transl = {"camera": tr.transl_C, "world": tr.world["transl"]}
         for frame in ("camera", "world"):
-            go = tr[f"{frame}/global_orient"]
-            arrays[f"{p}_{frame}_global_orient"] = quat_to_rotvec(torch.as_tensor(go)).numpy()
-            arrays[f"{p}_{frame}_body_pose"] = quat_to_rotvec(torch.as_tensor(tr["camera/body_pose"])).numpy().reshape(T, 69)
-            arrays[f"{p}_{frame}_betas"] = tr["camera/betas"]
-            arrays[f"{p}_{frame}_transl"] = tr[f"{frame}/transl"]
+            arrays[f"{p}_{frame}_global_orient"] = quat_to_rotvec(torch.as_tensor(orient[frame])).numpy()
+            arrays[f"{p}_{frame}_body_pose"] = body_pose
+            arrays[f"{p}_{frame}_betas"] = tr.state.betas.numpy()
+            arrays[f"{p}_{frame}_transl"] = transl[frame]
     with atomic_path(out, suffix=".part.npz") as tmp:
         np.savez(tmp, **arrays)
     return len(data["tracks"])

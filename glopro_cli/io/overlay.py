@@ -17,8 +17,9 @@ from ..geometry.camera import Intrinsics
 from . import video as video_io
 from .atomic import atomic_path
 from .outputs import verify_video
-from .exports import colors_for, track_states, vertex_std
+from .exports import colors_for, vertex_std
 from .raster import Mesh, paint_meshes
+from .tracks_codec import TrackRows, decode_file
 
 
 def render_overlay(
@@ -41,9 +42,9 @@ def render_overlay(
     K = Intrinsics(kd["fx"], kd["fy"], kd["cx"], kd["cy"], kd["width"], kd["height"])
     if (K.width, K.height) != (info.width, info.height):
         raise GloProError(f"the tracks are for a {K.width}x{K.height} video, this one is {info.width}x{info.height}", video)
-    by_frame: dict[int, list[tuple[int, dict, int]]] = {}
-    for tid, tr in data["tracks"].items():
-        for r, k in enumerate(tr["frame_index"]):
+    by_frame: dict[int, list[tuple[int, TrackRows, int]]] = {}
+    for tid, tr in decode_file(data).items():
+        for r, k in enumerate(tr.frame_index):
             by_frame.setdefault(int(k), []).append((tid, tr, r))
     fps = float(data["attrs"].get("fps", info.fps or 30.0))
     n = 0
@@ -57,12 +58,12 @@ def render_overlay(
                 img = rgb.copy()
                 labels = []
                 for tid, tr, r in by_frame.get(k, []):
-                    state, var = track_states(tr, np.array([r]))
+                    row = tr.select([r])
                     with torch.inference_mode():
-                        v, cov = propagate_vertices(body, state.map(lambda a: a.float()), var.float())
+                        v, cov = propagate_vertices(body, row.state.map(lambda a: a.float()), row.var.float())
                     std = vertex_std(cov)[0].numpy()
                     face_c = colors_for(std[body.faces].mean(1), vmax).astype(float)
-                    if not tr["observed"][r]:
+                    if not tr.observed[r]:
                         face_c = 0.5 * face_c + 0.5 * 255
                     verts = v[0].numpy().astype(np.float64)
                     paint_meshes(img, [Mesh(verts, body.faces, face_c)], K, eye, alpha=alpha)

@@ -9,7 +9,6 @@ interrupted run leaves a valid partial file that ``--resume`` continues identica
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import signal
 import time
@@ -21,20 +20,21 @@ import numpy as np
 import torch
 
 from ..body.model import BodyModel, default_model_path, load_body_model, sha256_of
-from ..body.propagation import propagate_joints
-from ..body.state import ErrSlices, split_err
+from ..detect.sources import strongest
 from ..errors import GloProError, GloProInterrupted
-from ..geometry.rotations import quat_product, rotmat_to_quat
 from ..io import video as video_io
-from ..io.fingerprints import differences, fingerprints
+from ..io.fingerprints import fingerprints
 from ..io.hdf5_tracks import TracksWriter, partial_path
 from ..io.outputs import claim_output
 from ..io.intrinsics import intrinsics_to_dict, read_intrinsics
+from ..io.tracks_codec import TrackRows, encode
 from ..io.tum import Trajectory, read_tum, timestamp_unit
 from ..models.filter import FilterConfig
 from ..models.gaussian import BodyGaussian
 from ..models.checkpoint import load_checkpoint
-from ..paths import weights_dir
+from ..options import check_device
+from ..paths import weights_file
+from .resume import check_resumable
 from .tracker import TRACK_THREADS, FrameResult, Tracker, TrackerConfig
 
 
@@ -58,10 +58,6 @@ class TrackOptions:
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
-
-
-def default_weights(kind: str) -> Path:
-    return weights_dir() / f"glopro_{kind}.pt"
 
 
 def check_numbers(opts: TrackOptions) -> None:
@@ -100,66 +96,24 @@ def frame_poses(opts: TrackOptions, poses: Path | None, n_frames: int, fps: floa
 
 
 def world_origin(T_WC: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """(3,) the first valid camera position: the tracker (float32) sees poses relative to it, so
-    a UTM-like or 1e9 m trajectory keeps millimetre precision; outputs add it back (float64)."""
+    """(3,) the first valid camera position: the tracker's networks see poses relative to it
+    (``Tracker(origin=...)``), so a UTM-like or 1e9 m trajectory keeps millimetre precision."""
     ok = np.nonzero(valid)[0]
     return T_WC[ok[0], :3, 3].astype(np.float64).copy() if len(ok) else np.zeros(3)
 
 
-def relative_to(T_WC: np.ndarray, origin: np.ndarray) -> np.ndarray:
-    """T_WC (4,4) with ``origin`` subtracted from its translation (the tracker's world frame)."""
-    T = np.array(T_WC, np.float64)
-    T[:3, 3] -= origin
-    return T
-
-
-def rows_to_fields(body: BodyModel, rows: list[FrameResult], timestamps: np.ndarray,
-                   origin: np.ndarray | None = None) -> dict[str, np.ndarray]:  # fmt: skip
-    """HDF5 fields (R, ...) of result rows: camera-frame state and variances, world-frame root
-    with full covariances, and the 45 joints in the world with their 3×3 covariances. Rows carry
-    T_WC relative to ``origin`` (3,); world values are computed in float64 with it added back."""
-    g = BodyGaussian.cat([r.posterior for r in rows]).map(lambda a: a.float())
-    m, var = g.mean, g.var
-    T = torch.as_tensor(np.stack([r.T_WC for r in rows]), dtype=torch.float64)
-    bad = ~torch.isfinite(T).all(-1).all(-1)
-    T = torch.where(bad[:, None, None], torch.eye(4, dtype=torch.float64), T)
-    Rw = T[:, :3, :3]
-    tw = T[:, :3, 3] + torch.as_tensor(np.zeros(3) if origin is None else origin, dtype=torch.float64)
-    tens = body.tensors(torch.float32)
-    J0 = tens["J_template"][0] + m.betas @ tens["dJ_dbetas"][0].T
-    j_mean, j_cov = propagate_joints(body, m, var)
-    d = lambda a: a.double()  # noqa: E731
-    root_W = (Rw @ d(m.r_CH)[..., None])[..., 0] + tw
-    parts = {k: v.numpy() for k, v in split_err(var).items()}  # betas (R,10), theta (R,23,3), r_CH, q_CH
-    world = {
-        "world/root": root_W,
-        "world/transl": root_W - d(J0),
-        "world/transl_cov": Rw @ torch.diag_embed(d(var[:, ErrSlices.r_CH])) @ Rw.transpose(1, 2),
-        "world/global_orient": quat_product(rotmat_to_quat(Rw), d(m.q_CH)),
-        "world/global_orient_cov": Rw @ torch.diag_embed(d(var[:, ErrSlices.q_CH])) @ Rw.transpose(1, 2),
-        "world/joints": d(j_mean) @ Rw.transpose(1, 2) + tw[:, None],
-        "world/joints_cov": Rw[:, None] @ d(j_cov) @ Rw[:, None].transpose(-1, -2),
-    }
-    out = {k: val.numpy().copy() for k, val in world.items()}
-    for k in out:  # frames without a camera pose have no world-frame values
-        out[k][bad.numpy()] = np.nan
-    out.update({
-        "frame_index": np.array([r.frame for r in rows], np.int64),
-        "timestamp": timestamps[[r.frame for r in rows]],
-        "observed": np.array([r.observed for r in rows]),
-        "bbox": np.stack([r.bbox for r in rows]).astype(np.float32),
-        "keypoints2d": np.stack([r.keypoints2d for r in rows]).astype(np.float32),
-        "camera/betas": m.betas.numpy(),
-        "camera/betas_var": parts["betas"],
-        "camera/body_pose": m.theta.numpy(),
-        "camera/body_pose_var": parts["theta"],
-        "camera/global_orient": m.q_CH.numpy(),
-        "camera/global_orient_var": parts["q_CH"],
-        "camera/transl": (m.r_CH - J0).numpy(),
-        "camera/transl_var": parts["r_CH"],
-        "camera/root": m.r_CH.numpy(),
-    })  # fmt: skip
-    return out
+def track_rows(results: list[FrameResult]) -> TrackRows:
+    """The tracker's results of one track as rows for the tracks-file codec."""
+    g = BodyGaussian.cat([r.posterior for r in results])
+    return TrackRows(
+        frame_index=np.array([r.frame for r in results], np.int64),
+        observed=np.array([r.observed for r in results]),
+        bbox=np.stack([r.bbox for r in results]),
+        keypoints2d=np.stack([r.keypoints2d for r in results]),
+        state=g.mean,
+        var=g.var,
+        T_WC=np.stack([r.T_WC for r in results]),
+    )
 
 
 class _Interrupt:
@@ -180,28 +134,6 @@ class _Interrupt:
     def __exit__(self, *exc):
         for s, h in self._old.items():
             signal.signal(s, h)
-
-
-def strongest(dets: list, max_people: int) -> list:
-    """At most ``max_people`` detections, the highest-scoring (every box source, JSON included)."""
-    if len(dets) <= max_people:
-        return dets
-    return sorted(dets, key=lambda d: -d.score)[:max_people]
-
-
-def check_device(device: str) -> None:
-    """--device names a device this machine has (else the checkpoint load fails confusingly)."""
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, ValueError):
-        raise GloProError(f"--device {device!r}: expected cpu, cuda or cuda:N") from None
-    if dev.type not in ("cpu", "cuda"):
-        raise GloProError(f"--device {device!r}: expected cpu, cuda or cuda:N")
-    if dev.type == "cuda":
-        if not torch.cuda.is_available():
-            raise GloProError(f"--device {device}: there is no CUDA device on this machine (use --device cpu)")
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise GloProError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
 
 
 def _detection_source(opts: TrackOptions, info=None):
@@ -237,51 +169,9 @@ def _input_files(video, intrinsics, poses, opts: TrackOptions) -> dict[str, Path
     return {
         "video": Path(video), "poses": None if poses is None else Path(poses), "intrinsics": Path(intrinsics),
         "detections": Path(opts.detections) if opts.detections else None,
-        "weights": Path(opts.weights) if opts.weights else default_weights(opts.image_model),
+        "weights": Path(opts.weights) if opts.weights else weights_file(opts.image_model),
         "body_model": Path(opts.body_model) if opts.body_model else default_model_path(),
     }  # fmt: skip
-
-
-# options that do not change the result (the files are compared by fingerprint instead)
-_NOT_RESUMED = ("resume", "overwrite", "weights", "body_model", "detections")
-
-
-_ROLE_NAMES = {"video": "the video", "poses": "the poses file", "intrinsics": "the intrinsics file",
-               "detections": "the detections JSON", "weights": "the weights", "body_model": "the body model"}
-
-
-def _resumable_config(config: dict) -> dict:
-    track = {k: v for k, v in config.get("track", {}).items() if k not in _NOT_RESUMED}
-    return json.loads(json.dumps({**config, "track": track}))
-
-
-def check_resumable(attrs, inputs: dict, config: dict, partial: Path) -> None:
-    """Refuse to resume a partial file made from other input files or another configuration."""
-    hint = "start again without --resume"
-    if "inputs" not in attrs:
-        raise GloProError(f"the partial file records no input fingerprints (an older glopro made it): {hint}", partial)
-    recorded = json.loads(attrs["inputs"])
-    diff = [_ROLE_NAMES.get(r, r) for r in differences(recorded, inputs)]
-    if diff:
-        what = diff[0] if len(diff) == 1 else ", ".join(diff[:-1]) + " and " + diff[-1]
-        one = len(diff) == 1
-        raise GloProError(f"cannot resume: {what} differ{'s' if one else ''} from the one{'' if one else 's'} "
-                          f"this partial file was made from: {hint}", partial)  # fmt: skip
-    old, new = _flat(_resumable_config(json.loads(attrs["config"]))), _flat(_resumable_config(config))
-    keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
-    if keys:
-        what = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in keys[:3])
-        raise GloProError(f"cannot resume: the configuration differs ({what}): {hint}", partial)
-
-
-def _flat(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _test_interrupt() -> tuple[int, int] | None:
@@ -294,16 +184,27 @@ def _test_interrupt() -> tuple[int, int] | None:
     return int(frame), int(getattr(signal, name))
 
 
-def _run_track(
-    video: Path,
-    out: Path,
-    intrinsics: Path,
-    poses: Path | None,
-    opts: TrackOptions,
-    progress: Callable[[int, int], None] | None,
-    log: Callable[[str], None],
-) -> dict:
-    torch.set_num_threads(max(1, opts.threads))
+@dataclass
+class _Run:
+    """Everything one run works with, once its inputs are read and checked."""
+
+    video: Path
+    out: Path
+    poses: Path | None
+    fps: float
+    n_expected: int  # the container's frame count (0: unknown)
+    ts: np.ndarray  # (F,) frame timestamps
+    T_WC: np.ndarray  # (F,4,4) camera poses, NaN where none
+    pose_valid: np.ndarray  # (F,)
+    source: object  # the box source
+    body: BodyModel
+    tracker: Tracker
+    meta: dict  # the tracks file's attributes
+
+
+def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts: TrackOptions, log) -> _Run:
+    """Read and check every input (the clock, the trajectory, the detections, the device, the
+    weights) before any work, and build the tracker and the file's attributes."""
     check_numbers(opts)
     info = video_io.probe(video)
     fps = opts.fps if opts.fps is not None else info.fps
@@ -319,12 +220,12 @@ def _run_track(
     source = _detection_source(opts, info)
     check_device(opts.device)
     body = load_body_model(opts.body_model)
-    weights = Path(opts.weights) if opts.weights else default_weights(opts.image_model)
+    weights = Path(opts.weights) if opts.weights else weights_file(opts.image_model)
     model, _ = load_checkpoint(weights, map_location=opts.device)
     if model.cfg.image.kind != opts.image_model:
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
     life = FilterConfig() if opts.max_age is None else FilterConfig(max_age=opts.max_age)
-    tracker = Tracker(model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits))
+    tracker = Tracker(model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits), origin=origin)
     meta = {
         "intrinsics": intrinsics_to_dict(K), "fps": fps, "video": str(video), "video_width": info.width,
         "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,
@@ -332,80 +233,46 @@ def _run_track(
         "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": dataclasses.asdict(tracker.cfg)},
         "inputs": fingerprints(_input_files(video, intrinsics, poses, opts)),
     }  # fmt: skip
-    if not opts.resume and partial_path(out).exists():
-        partial_path(out).unlink()
-    writer = TracksWriter(out, meta, resume=opts.resume)
-    start = 0
-    if opts.resume:
-        check_resumable(writer.f.attrs, meta["inputs"], meta["config"], writer.tmp)
-        start = writer.frames_done
-        writer.truncate_after(start)
-        state = writer.resume_state()
-        if state is not None:
-            tracker.load_state_dict(state)
-        log(f"resuming at frame {start}")
-    pending: dict[int, list[FrameResult]] = {}
-    frames_buf: list[int] = []
+    return _Run(video, out, poses, fps, n_expected, ts, T_WC, pose_valid, source, body, tracker, meta)
+
+
+def _open_writer(run: _Run, opts: TrackOptions, log) -> tuple[TracksWriter, int]:
+    """The partial file: a new one, or the one to resume (checked, truncated to its last flush,
+    the tracker restored). Returns the writer and the first frame to process."""
+    if not opts.resume and partial_path(run.out).exists():
+        partial_path(run.out).unlink()
+    writer = TracksWriter(run.out, run.meta, resume=opts.resume)
+    if not opts.resume:
+        return writer, 0
+    check_resumable(writer.f.attrs, run.meta["inputs"], run.meta["config"], writer.tmp)
+    start = writer.frames_done
+    writer.truncate_after(start)
+    state = writer.resume_state()
+    if state is not None:
+        run.tracker.load_state_dict(state)
+    log(f"resuming at frame {start}")
+    return writer, start
+
+
+def _run_track(
+    video: Path,
+    out: Path,
+    intrinsics: Path,
+    poses: Path | None,
+    opts: TrackOptions,
+    progress: Callable[[int, int], None] | None,
+    log: Callable[[str], None],
+) -> dict:
+    torch.set_num_threads(max(1, opts.threads))
+    run = _open_run(video, out, intrinsics, poses, opts, log)
+    writer, start = _open_writer(run, opts, log)
     stats = {"observed": 0, "predicted": 0}
     t_start = time.perf_counter()
-    k = start - 1
     done = False
-    test_interrupt = _test_interrupt()
-
-    def flush(upto: int) -> None:
-        for tid, rows in sorted(pending.items()):
-            writer.add_rows(tid, rows_to_fields(body, rows, ts, origin))
-        pending.clear()
-        if frames_buf:
-            idx = np.array(frames_buf)
-            writer.add_frames(ts[idx], np.where(pose_valid[idx, None, None], T_WC[idx], np.nan), pose_valid[idx])
-            frames_buf.clear()
-        writer.checkpoint(upto, tracker.state_dict(), tracker.dropped_nonfinite)
-
     try:
-        with _Interrupt() as intr, torch.inference_mode():
-            for k, _t, image in video_io.frames(video, start=start):
-                if k >= len(ts):  # the container under-reported its length: extend the clock
-                    extra = np.arange(len(ts), k + 1)
-                    ts = np.concatenate([ts, ts[0] + extra / fps])
-                    T2, v2 = (frame_poses(opts, poses, k + 1, fps)[1:]) if poses is not None else (
-                        np.broadcast_to(np.eye(4), (k + 1, 4, 4)).copy(), np.ones(k + 1, bool))  # fmt: skip
-                    T_WC, pose_valid = T2, v2
-                if k % opts.flush_every == 0 and hasattr(source, "reset"):
-                    source.reset()  # the same detector state at every flush, so resumed runs match
-                dets = strongest(source(k, image), opts.max_people)
-                T_k = relative_to(T_WC[k], origin) if pose_valid[k] else None
-                for tid, row in tracker.step(k, dets, T_k, image):
-                    pending.setdefault(tid, []).append(row)
-                    stats["observed" if row.observed else "predicted"] += 1
-                frames_buf.append(k)
-                if progress:
-                    progress(k + 1, len(ts))
-                if (k + 1) % opts.flush_every == 0:
-                    flush(k + 1)
-                if test_interrupt is not None and k == test_interrupt[0]:
-                    os.kill(os.getpid(), test_interrupt[1])
-                    while not intr.hit:  # the handler runs at the next bytecode boundary
-                        time.sleep(0.001)
-                if intr.hit:
-                    # The partial keeps the last flush boundary, not frame k + 1: the detector's ROI
-                    # tracking state is reset at boundaries only, so a run resumed from k + 1
-                    # would see other boxes than the uninterrupted one (at most flush_every - 1
-                    # frames are redone).
-                    saved = writer.frames_done
-                    writer.close()
-                    kept = f"frames 0-{saved - 1} are saved in" if saved else "no frame is saved yet in"
-                    raise GloProInterrupted(
-                        f"interrupted ({intr.hit}) after frame {k}; {kept} {partial_path(out).name}: "
-                        f"continue with --resume", out
-                    )
-            n_frames = k + 1
-            if n_expected and n_frames < n_expected - 1:
-                log(f"warning: the video ended at frame {n_frames} of {n_expected} (decoding failed): the output covers the decoded frames")
-            tracker.flush_pending()
-            flush(n_frames)
-            writer.finish(n_frames, tracker.dropped_nonfinite)
-            done = True
+        n_frames = _frame_loop(run, writer, start, opts, stats, progress, log)
+        writer.finish(n_frames, run.tracker.dropped_nonfinite)
+        done = True
     finally:
         if not done:
             writer.close()
@@ -413,13 +280,79 @@ def _run_track(
     return {
         "output": str(out),
         "frames": n_frames,
-        "tracks": int(tracker.next_id),
+        "tracks": int(run.tracker.next_id),
         "observed": stats["observed"],
         "predicted": stats["predicted"],
-        "dropped_nonfinite": tracker.dropped_nonfinite,
+        "dropped_nonfinite": run.tracker.dropped_nonfinite,
         "fps": round((n_frames - start) / max(elapsed, 1e-9), 2),
-        "pose_valid_frames": int(pose_valid[:n_frames].sum()),
+        "pose_valid_frames": int(run.pose_valid[:n_frames].sum()),
     }
+
+
+def _frame_loop(run: _Run, writer: TracksWriter, start: int, opts: TrackOptions, stats: dict, progress, log) -> int:
+    """Decode, detect, track and write frames ``start``... to the end of the video, flushing
+    every ``flush_every`` frames; returns the number of frames. SIGINT/SIGTERM stop it at a
+    frame boundary with GloProInterrupted, the partial file kept at its last flush."""
+    pending: dict[int, list[FrameResult]] = {}
+    frames_buf: list[int] = []
+    test_interrupt = _test_interrupt()
+    tracker = run.tracker
+
+    def flush(upto: int) -> None:
+        for tid, rows in sorted(pending.items()):
+            writer.add_rows(tid, encode(run.body, track_rows(rows), run.ts))
+        pending.clear()
+        if frames_buf:
+            idx = np.array(frames_buf)
+            writer.add_frames(run.ts[idx], np.where(run.pose_valid[idx, None, None], run.T_WC[idx], np.nan), run.pose_valid[idx])
+            frames_buf.clear()
+        writer.checkpoint(upto, tracker.state_dict(), tracker.dropped_nonfinite)
+
+    k = start - 1
+    with _Interrupt() as intr, torch.inference_mode():
+        for k, _t, image in video_io.frames(run.video, start=start):
+            if k >= len(run.ts):  # the container under-reported its length: extend the clock
+                _extend_clock(run, opts, k + 1)
+            if k % opts.flush_every == 0 and hasattr(run.source, "reset"):
+                run.source.reset()  # the same detector state at every flush, so resumed runs match
+            dets = strongest(run.source(k, image), opts.max_people)
+            for tid, row in tracker.step(k, dets, run.T_WC[k] if run.pose_valid[k] else None, image):
+                pending.setdefault(tid, []).append(row)
+                stats["observed" if row.observed else "predicted"] += 1
+            frames_buf.append(k)
+            if progress:
+                progress(k + 1, len(run.ts))
+            if (k + 1) % opts.flush_every == 0:
+                flush(k + 1)
+            if test_interrupt is not None and k == test_interrupt[0]:
+                os.kill(os.getpid(), test_interrupt[1])
+                while not intr.hit:  # the handler runs at the next bytecode boundary
+                    time.sleep(0.001)
+            if intr.hit:
+                # The partial keeps the last flush boundary, not frame k + 1: the detector's ROI
+                # tracking state is reset at boundaries only, so a run resumed from k + 1 would
+                # see other boxes than the uninterrupted one (at most flush_every - 1 frames are
+                # redone).
+                saved = writer.frames_done
+                writer.close()
+                kept = f"frames 0-{saved - 1} are saved in" if saved else "no frame is saved yet in"
+                raise GloProInterrupted(
+                    f"interrupted ({intr.hit}) after frame {k}; {kept} {partial_path(run.out).name}: continue with --resume",
+                    run.out,
+                )
+        n_frames = k + 1
+        if run.n_expected and n_frames < run.n_expected - 1:
+            log(f"warning: the video ended at frame {n_frames} of {run.n_expected} (decoding failed): the output covers the decoded frames")
+        tracker.flush_pending()
+        flush(n_frames)
+    return n_frames
+
+
+def _extend_clock(run: _Run, opts: TrackOptions, n: int) -> None:
+    """More frames than the container stated: timestamps and poses for frames up to ``n``."""
+    extra = np.arange(len(run.ts), n)
+    run.ts = np.concatenate([run.ts, run.ts[0] + extra / run.fps])
+    _, run.T_WC, run.pose_valid = frame_poses(opts, run.poses, n, run.fps)
 
 
 MANIFEST_COLUMNS = ("video", "poses", "intrinsics", "output")

@@ -96,7 +96,12 @@ class Track:
 
 
 class Tracker:
-    def __init__(self, model: GloPro, body: BodyModel, K: Intrinsics, cfg: TrackerConfig | None = None):
+    def __init__(
+        self, model: GloPro, body: BodyModel, K: Intrinsics, cfg: TrackerConfig | None = None, origin: np.ndarray | None = None
+    ):
+        """``origin`` (3,): a world point near the camera path (default: the first camera
+        position seen). The networks run in float32 on camera poses relative to it, so a
+        UTM-like or 1e9 m trajectory keeps millimetre precision; results carry the true poses."""
         self.model = model.eval()
         self.body = body
         self.K = K
@@ -106,7 +111,8 @@ class Tracker:
         self.next_key = 0
         self.next_id = 0
         self.dropped_nonfinite = 0
-        self.last_T = torch.eye(4)  # the last known camera pose T_WC
+        self.last_T = torch.eye(4)  # the last known camera pose T_WC, relative to the origin
+        self.origin = None if origin is None else np.asarray(origin, np.float64).copy()
         self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
 
     # -- helpers ---------------------------------------------------------------------------------
@@ -171,11 +177,15 @@ class Tracker:
         dets = [d for d in detections if d.score >= self.cfg.min_det_score]
         pose_ok = T_WC is not None and np.isfinite(T_WC).all()
         if pose_ok:
-            self.last_T = torch.as_tensor(T_WC, dtype=torch.float32)
+            if self.origin is None:
+                self.origin = np.array(T_WC[:3, 3], np.float64)
+            T_rel = np.array(T_WC, np.float64)
+            T_rel[:3, 3] -= self.origin  # float64 before the cast: see __init__
+            self.last_T = torch.as_tensor(T_rel, dtype=torch.float32)
         # without a camera pose the person is tracked in the camera frame, as if the camera had
         # not moved since the last pose
         T_k = self.last_T
-        T_np = T_WC if pose_ok else np.full((4, 4), np.nan)
+        T_np = np.array(T_WC, np.float64) if pose_ok else np.full((4, 4), np.nan)
         live = self.tracks
         L = len(live)
         state = FilterState.cat([t.filt for t in live]) if live else None
@@ -256,7 +266,7 @@ class Tracker:
 
         return {
             "next_key": self.next_key, "next_id": self.next_id, "dropped_nonfinite": self.dropped_nonfinite,
-            "last_T": self.last_T,
+            "last_T": self.last_T, "origin": None if self.origin is None else torch.as_tensor(self.origin),
             "tracks": [{"key": t.key, "id": t.id, "hits": t.hits, "confirmed": t.confirmed, "person": t.person,
                         "filter": t.filt.state_dict(), "pending": [row(r) for r in t.pending]} for t in self.tracks],
         }  # fmt: skip
@@ -271,6 +281,7 @@ class Tracker:
         self.next_key, self.next_id = sd["next_key"], sd["next_id"]
         self.dropped_nonfinite = sd["dropped_nonfinite"]
         self.last_T = sd["last_T"]
+        self.origin = None if sd.get("origin") is None else sd["origin"].numpy().copy()
         self.tracks = [
             Track(key=t["key"], filt=FilterState.from_state_dict(t["filter"]), id=t["id"], hits=t["hits"],
                   confirmed=t["confirmed"], pending=[row(r) for r in t["pending"]], person=t.get("person"))
