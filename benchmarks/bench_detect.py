@@ -65,9 +65,16 @@ def detection_rate(seq, frames, track: bool, tiles="auto") -> dict:
                 vis = kp[2] > 0
                 near |= bool(vis.sum() >= 3 and hit(d.bbox, kp[:2, vis].T))
             false_pos += not near
-    return {"track_rois": track, "tiles": tiles, "person_frames": counted, "found": found,
-            "rate": found / max(counted, 1), "unmatched_detections": false_pos,
-            "ms_per_frame_median": 1e3 * float(np.median(t)), "ms_per_frame_mean": 1e3 * float(np.mean(t))}  # fmt: skip
+    return {
+        "track_rois": track,
+        "tiles": tiles,
+        "person_frames": counted,
+        "found": found,
+        "rate": found / max(counted, 1),
+        "unmatched_detections": false_pos,
+        "ms_per_frame_median": 1e3 * float(np.median(t)),
+        "ms_per_frame_mean": 1e3 * float(np.mean(t)),
+    }
 
 
 def main() -> None:

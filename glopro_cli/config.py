@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import tomllib
 import typing
 from pathlib import Path
+
+import tomllib
 
 from .errors import GloProError
 

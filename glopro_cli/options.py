@@ -87,7 +87,9 @@ def check_device(device: str) -> str:
     if kind not in ("cpu", "cuda") or (index and not index.isdigit()):
         raise GloProError(f"--device {device!r}: expected cpu, cuda or cuda:N")
     if kind == "cuda" and not torch.cuda.is_available():
-        raise GloProError(f"--device {device}: there is no CUDA device on this machine (torch {torch.__version__}); use --device cpu")
+        raise GloProError(
+            f"--device {device}: there is no CUDA device on this machine (torch {torch.__version__}); use --device cpu"
+        )
     if kind == "cuda" and index and int(index) >= torch.cuda.device_count():
         raise GloProError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     return device

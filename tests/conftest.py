@@ -7,13 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import GAP, make_random_model_arrays
 
 from glopro_cli.body.model import BodyModel, load_body_model
-from helpers import GAP, make_random_model_arrays
 from glopro_cli.detect.json_io import write_detections
 from glopro_cli.detect.sources import ThreeDPWSource
 from glopro_cli.io.threedpw import read_3dpw
 from glopro_cli.synth.scene import SynthConfig, make_sequence
+
 
 @pytest.fixture(scope="session")
 def random_model_path(tmp_path_factory) -> Path:
@@ -37,8 +38,9 @@ def open_model() -> BodyModel:
 @pytest.fixture(scope="session")
 def clip(tmp_path_factory, open_model):
     out = tmp_path_factory.mktemp("clip")
-    cfg = SynthConfig(frames=72, persons=2, camera="handheld", resolution=(320, 240), seed=11, images=False,
-                      occluders=0, split="test")  # fmt: skip
+    cfg = SynthConfig(
+        frames=72, persons=2, camera="handheld", resolution=(320, 240), seed=11, images=False, occluders=0, split="test"
+    )
     make_sequence(open_model, cfg, 0, out, single=True)
     seq = read_3dpw(out / "sequenceFiles/test/synth_000.pkl")
     src = ThreeDPWSource(seq)

@@ -11,14 +11,34 @@ from glopro_cli.body.state import BodyState
 GAP = range(30, 42)  # frames of the test clip without person 0's detections
 
 # A rough SMPL-like rest skeleton (metres, Y up, facing +Z) to hang random vertices on.
-REST_JOINTS = np.array([
-    [0.00, -0.22, 0.03], [0.07, -0.31, 0.02], [-0.07, -0.31, 0.02], [0.00, -0.11, 0.00],
-    [0.10, -0.68, 0.02], [-0.11, -0.67, 0.02], [0.00, 0.03, 0.03], [0.09, -1.07, -0.03],
-    [-0.09, -1.07, -0.03], [0.00, 0.08, 0.03], [0.11, -1.13, 0.09], [-0.12, -1.13, 0.10],
-    [0.00, 0.30, 0.01], [0.08, 0.21, 0.01], [-0.08, 0.21, 0.01], [0.00, 0.38, 0.05],
-    [0.17, 0.25, 0.01], [-0.17, 0.25, 0.01], [0.44, 0.23, -0.02], [-0.43, 0.23, -0.03],
-    [0.71, 0.23, -0.02], [-0.70, 0.23, -0.03], [0.78, 0.22, -0.04], [-0.79, 0.22, -0.03],
-])  # fmt: skip
+REST_JOINTS = np.array(
+    [
+        [0.00, -0.22, 0.03],
+        [0.07, -0.31, 0.02],
+        [-0.07, -0.31, 0.02],
+        [0.00, -0.11, 0.00],
+        [0.10, -0.68, 0.02],
+        [-0.11, -0.67, 0.02],
+        [0.00, 0.03, 0.03],
+        [0.09, -1.07, -0.03],
+        [-0.09, -1.07, -0.03],
+        [0.00, 0.08, 0.03],
+        [0.11, -1.13, 0.09],
+        [-0.12, -1.13, 0.10],
+        [0.00, 0.30, 0.01],
+        [0.08, 0.21, 0.01],
+        [-0.08, 0.21, 0.01],
+        [0.00, 0.38, 0.05],
+        [0.17, 0.25, 0.01],
+        [-0.17, 0.25, 0.01],
+        [0.44, 0.23, -0.02],
+        [-0.43, 0.23, -0.03],
+        [0.71, 0.23, -0.02],
+        [-0.70, 0.23, -0.03],
+        [0.78, 0.22, -0.04],
+        [-0.79, 0.22, -0.03],
+    ]
+)
 
 
 def make_random_model_arrays(n_vertices: int = 300, seed: int = 0, posedirs: bool = True) -> dict:
@@ -92,6 +112,4 @@ def run_cli(*args: str, **kw):
     import subprocess
     import sys
 
-    return subprocess.run(
-        [sys.executable, "-m", "glopro_cli.cli", *map(str, args)], capture_output=True, text=True, **kw
-    )
+    return subprocess.run([sys.executable, "-m", "glopro_cli.cli", *map(str, args)], capture_output=True, text=True, **kw)

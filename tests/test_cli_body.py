@@ -3,13 +3,12 @@ import json
 import numpy as np
 import torch
 import trimesh
+from helpers import numpy_lbs, random_state, run_cli
 from typer.testing import CliRunner
 
 from glopro_cli.body.model import default_model_path
 from glopro_cli.cli import app
 from glopro_cli.io.state_json import state_to_json
-
-from helpers import numpy_lbs, random_state, run_cli
 
 runner = CliRunner()
 

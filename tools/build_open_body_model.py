@@ -38,6 +38,7 @@ The result is NOT SMPL and contains no SMPL data; the SMPL joint numbers embedde
 below are rough, publicly described rest-joint positions used only to place joint
 targets by convention and to report distances.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,36 +53,87 @@ import numpy as np
 # SMPL layout conventions
 # --------------------------------------------------------------------------------------
 SMPL_JOINTS = [
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck",
-    "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder",
-    "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hand", "right_hand",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "left_hand",
+    "right_hand",
 ]
-SMPL_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18,
-                19, 20, 21]
+SMPL_PARENTS = [-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21]
 EXTRA_NAMES = [
-    "nose", "right_eye", "left_eye", "right_ear", "left_ear",
-    "left_big_toe", "left_small_toe", "left_heel",
-    "right_big_toe", "right_small_toe", "right_heel",
-    "left_thumb_tip", "left_index_tip", "left_middle_tip", "left_ring_tip",
+    "nose",
+    "right_eye",
+    "left_eye",
+    "right_ear",
+    "left_ear",
+    "left_big_toe",
+    "left_small_toe",
+    "left_heel",
+    "right_big_toe",
+    "right_small_toe",
+    "right_heel",
+    "left_thumb_tip",
+    "left_index_tip",
+    "left_middle_tip",
+    "left_ring_tip",
     "left_pinky_tip",
-    "right_thumb_tip", "right_index_tip", "right_middle_tip", "right_ring_tip",
+    "right_thumb_tip",
+    "right_index_tip",
+    "right_middle_tip",
+    "right_ring_tip",
     "right_pinky_tip",
 ]
 
 # Approximate rest joints of a mean-shape SMPL-like body (metres, Y up, facing +Z,
 # +X = subject's left).  Used for the hip / knee / pelvis placement convention and
 # for the comparison in the report.  REF_FLOOR / REF_STATURE describe the rest mesh.
-REF_JOINTS = np.array([
-    [0.00, -0.22, 0.03], [0.07, -0.31, 0.02], [-0.07, -0.31, 0.02],
-    [0.00, -0.11, 0.00], [0.10, -0.68, 0.02], [-0.11, -0.67, 0.02],
-    [0.00, 0.03, 0.03], [0.09, -1.07, -0.03], [-0.09, -1.07, -0.03],
-    [0.00, 0.08, 0.03], [0.11, -1.13, 0.09], [-0.12, -1.13, 0.10],
-    [0.00, 0.30, 0.01], [0.08, 0.21, 0.01], [-0.08, 0.21, 0.01],
-    [0.00, 0.38, 0.05], [0.17, 0.25, 0.01], [-0.17, 0.25, 0.01],
-    [0.44, 0.23, -0.02], [-0.43, 0.23, -0.03], [0.71, 0.23, -0.02],
-    [-0.70, 0.23, -0.03], [0.78, 0.22, -0.04], [-0.79, 0.22, -0.03],
-])
+REF_JOINTS = np.array(
+    [
+        [0.00, -0.22, 0.03],
+        [0.07, -0.31, 0.02],
+        [-0.07, -0.31, 0.02],
+        [0.00, -0.11, 0.00],
+        [0.10, -0.68, 0.02],
+        [-0.11, -0.67, 0.02],
+        [0.00, 0.03, 0.03],
+        [0.09, -1.07, -0.03],
+        [-0.09, -1.07, -0.03],
+        [0.00, 0.08, 0.03],
+        [0.11, -1.13, 0.09],
+        [-0.12, -1.13, 0.10],
+        [0.00, 0.30, 0.01],
+        [0.08, 0.21, 0.01],
+        [-0.08, 0.21, 0.01],
+        [0.00, 0.38, 0.05],
+        [0.17, 0.25, 0.01],
+        [-0.17, 0.25, 0.01],
+        [0.44, 0.23, -0.02],
+        [-0.43, 0.23, -0.03],
+        [0.71, 0.23, -0.02],
+        [-0.70, 0.23, -0.03],
+        [0.78, 0.22, -0.04],
+        [-0.79, 0.22, -0.03],
+    ]
+)
 REF_FLOOR = -1.15
 REF_TOP = 0.53
 REF_STATURE = REF_TOP - REF_FLOOR
@@ -95,9 +147,7 @@ JREG_SPREAD = 0.005  # strength of the J_regressor's pull towards uniform weight
 
 # anny (Z up, facing -Y, +X = subject's left)  ->  SMPL (Y up, facing +Z, +X = left).
 # A proper rotation (det = +1), so face orientation is preserved.
-AXES = np.array([[1.0, 0.0, 0.0],
-                 [0.0, 0.0, 1.0],
-                 [0.0, -1.0, 0.0]])
+AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 def log(msg: str) -> None:
@@ -218,16 +268,11 @@ def tpose_transforms(heads: np.ndarray, labels, parents) -> np.ndarray:
     # driver bone -> (direction start bone, direction end bone, kind, side sign, share)
     drivers = {}
     for s, sign in (("L", 1.0), ("R", -1.0)):
-        drivers[idx[f"upperleg01.{s}"]] = (idx[f"upperleg01.{s}"], idx[f"foot.{s}"],
-                                           "leg", sign, 1.0)
-        drivers[idx[f"clavicle.{s}"]] = (idx[f"upperarm01.{s}"], idx[f"lowerarm01.{s}"],
-                                         "arm", sign, CLAVICLE_SHARE)
-        drivers[idx[f"upperarm01.{s}"]] = (idx[f"upperarm01.{s}"], idx[f"lowerarm01.{s}"],
-                                           "arm", sign, 1.0)
-        drivers[idx[f"lowerarm01.{s}"]] = (idx[f"lowerarm01.{s}"], idx[f"wrist.{s}"],
-                                           "arm", sign, 1.0)
-        drivers[idx[f"wrist.{s}"]] = (idx[f"wrist.{s}"], idx[f"finger3-1.{s}"],
-                                      "arm", sign, 1.0)
+        drivers[idx[f"upperleg01.{s}"]] = (idx[f"upperleg01.{s}"], idx[f"foot.{s}"], "leg", sign, 1.0)
+        drivers[idx[f"clavicle.{s}"]] = (idx[f"upperarm01.{s}"], idx[f"lowerarm01.{s}"], "arm", sign, CLAVICLE_SHARE)
+        drivers[idx[f"upperarm01.{s}"]] = (idx[f"upperarm01.{s}"], idx[f"lowerarm01.{s}"], "arm", sign, 1.0)
+        drivers[idx[f"lowerarm01.{s}"]] = (idx[f"lowerarm01.{s}"], idx[f"wrist.{s}"], "arm", sign, 1.0)
+        drivers[idx[f"wrist.{s}"]] = (idx[f"wrist.{s}"], idx[f"finger3-1.{s}"], "arm", sign, 1.0)
     T = np.tile(np.eye(4), (B, nb, 1, 1))
     for b in range(nb):
         p = parents[b]
@@ -244,7 +289,7 @@ def tpose_transforms(heads: np.ndarray, labels, parents) -> np.ndarray:
         else:  # leg: keep front/back and length, set the lateral offset
             length = np.linalg.norm(d, axis=-1)
             dx = 0.8 * a[:, 0] - a[:, 0]
-            dz = -np.sqrt(np.maximum(length ** 2 - dx ** 2 - d[:, 1] ** 2, 1e-12))
+            dz = -np.sqrt(np.maximum(length**2 - dx**2 - d[:, 1] ** 2, 1e-12))
             target = np.stack([dx, d[:, 1], dz], axis=-1)
         R = rotation_between(d, target)
         if share != 1.0:
@@ -276,8 +321,7 @@ def closest_point_barycentric(points, verts, faces, k=12):
     best_f = np.zeros(len(points), dtype=np.int64)
     best_w = np.zeros((len(points), 3))
     for i, q in enumerate(points):
-        cand = np.unique(np.concatenate(
-            [face_of[starts[v]:starts[v + 1]] for v in nn[i]]))
+        cand = np.unique(np.concatenate([face_of[starts[v] : starts[v + 1]] for v in nn[i]]))
         a, b, c = (verts[faces[cand, j]] for j in range(3))
         w = _closest_on_triangles(q, a, b, c)
         proj = w[:, :1] * a + w[:, 1:2] * b + w[:, 2:] * c
@@ -333,8 +377,7 @@ def decimate(verts, faces, n_target):
     target_faces = 2 * n_target - 4
     tries = []
     for tf in [target_faces + d for d in (0, -2, 2, -4, 4, -6, 6, -8, 8, -10, 10)]:
-        v, f = fast_simplification.simplify(verts.astype(np.float64), faces.astype(np.int64),
-                                            target_count=tf)
+        v, f = fast_simplification.simplify(verts.astype(np.float64), faces.astype(np.int64), target_count=tf)
         # drop unreferenced vertices, if any
         used = np.unique(f)
         if len(used) != len(v):
@@ -379,17 +422,14 @@ def mesh_checks(verts, faces) -> dict:
 # --------------------------------------------------------------------------------------
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default="weights/open_body_model.npz",
-                    help="output .npz path (a .json build report is written next to it)")
-    ap.add_argument("--samples", type=int, default=1500,
-                    help="number of adult phenotype samples used for the PCA/regressor")
-    ap.add_argument("--holdout", type=int, default=200,
-                    help="extra held-out samples for the reconstruction error")
+    ap.add_argument(
+        "--out", default="weights/open_body_model.npz", help="output .npz path (a .json build report is written next to it)"
+    )
+    ap.add_argument("--samples", type=int, default=1500, help="number of adult phenotype samples used for the PCA/regressor")
+    ap.add_argument("--holdout", type=int, default=200, help="extra held-out samples for the reconstruction error")
     ap.add_argument("--seed", type=int, default=0, help="random seed")
-    ap.add_argument("--min-age", type=float, default=18.0,
-                    help="minimum morphological age (years) of the sampled adults")
-    ap.add_argument("--max-age", type=float, default=75.0,
-                    help="maximum morphological age (years) of the sampled adults")
+    ap.add_argument("--min-age", type=float, default=18.0, help="minimum morphological age (years) of the sampled adults")
+    ap.add_argument("--max-age", type=float, default=75.0, help="maximum morphological age (years) of the sampled adults")
     ap.add_argument("--batch", type=int, default=100, help="anny batch size")
     return ap.parse_args(argv)
 
@@ -397,14 +437,12 @@ def parse_args(argv=None):
 def main(argv=None):
     args = parse_args(argv)
     t_start = time.time()
-    os.environ.setdefault("ANNY_CACHE_DIR",
-                          os.path.join(os.path.expanduser("~"), ".cache", "anny"))
+    os.environ.setdefault("ANNY_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "anny"))
+    import anny
     import scipy.sparse as sp
     import torch
-    from scipy.optimize import nnls
-
-    import anny
     from anny.shape_distribution import SimpleShapeDistribution
+    from scipy.optimize import nnls
 
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -434,8 +472,8 @@ def main(argv=None):
     dist = SimpleShapeDistribution(
         model,
         morphological_age_distribution=torch.distributions.Uniform(
-            torch.tensor(args.min_age, dtype=model.dtype),
-            torch.tensor(args.max_age, dtype=model.dtype)),
+            torch.tensor(args.min_age, dtype=model.dtype), torch.tensor(args.max_age, dtype=model.dtype)
+        ),
     )
     n_total = args.samples + args.holdout
     _, pheno = dist.sample(n_total)
@@ -451,9 +489,7 @@ def main(argv=None):
             rest_v = out["rest_vertices"]
             rest_h = out["rest_bone_heads"].cpu().numpy()
             T = tpose_transforms(rest_h, labels, parents)
-            v = model.get_skinned_vertices(
-                rest_vertices=rest_v,
-                bone_transforms=torch.as_tensor(T, dtype=rest_v.dtype))
+            v = model.get_skinned_vertices(rest_vertices=rest_v, bone_transforms=torch.as_tensor(T, dtype=rest_v.dtype))
             h = apply_h(T, rest_h)  # a bone's head moves with its own transform
             posed[s:e] = (v.cpu().numpy() @ AXES.T).astype(np.float32)
             heads[s:e] = h @ AXES.T
@@ -528,8 +564,7 @@ def main(argv=None):
     c_knee = dy_knee * np.mean(stature[tr]) / np.mean(shin[tr])
     for j, s, kh in ((4, "L", kneeL), (5, "R", kneeR)):
         y = kh[:, 1] + c_knee * shin
-        sel = ring([f"upperleg02.{s}", f"lowerleg01.{s}", f"upperleg01.{s}",
-                    f"lowerleg02.{s}"], 1, y[tr].mean(), 0.012)
+        sel = ring([f"upperleg02.{s}", f"lowerleg01.{s}", f"upperleg01.{s}", f"lowerleg02.{s}"], 1, y[tr].mean(), 0.012)
         rings[SMPL_JOINTS[j]] = sel
         targets[:, j] = posed[:, sel].mean(1)
 
@@ -542,9 +577,13 @@ def main(argv=None):
     torso_bones = [labels[b] for b in range(nb) if b2j[b] in (0, 3, 6, 9, 12, 13, 14)]
     for j, name in ((3, "spine03"), (6, "spine02"), (9, "spine01")):
         hb = H(name)
-        sel = ring(torso_bones, 1, mean_heads[bidx[name], 1], 0.012,
-                   box=(np.array([0.0, mean_heads[bidx[name], 1], 0.0]),
-                        np.array([0.25, 1.0, 0.3])))
+        sel = ring(
+            torso_bones,
+            1,
+            mean_heads[bidx[name], 1],
+            0.012,
+            box=(np.array([0.0, mean_heads[bidx[name], 1], 0.0]), np.array([0.25, 1.0, 0.3])),
+        )
         rings[SMPL_JOINTS[j]] = sel
         c = posed[:, sel].mean(1)
         z = (1.0 - SPINE_CENTRING) * hb[:, 2] + SPINE_CENTRING * c[:, 2]
@@ -560,13 +599,12 @@ def main(argv=None):
         arm = [f"upperarm01.{s}", f"upperarm02.{s}", f"shoulder01.{s}"]
         for j, bone, names, off, hw in (
             (js, f"upperarm01.{s}", arm, 0.05, 0.01),
-            (je, f"lowerarm01.{s}", [f"upperarm02.{s}", f"lowerarm01.{s}",
-                                     f"lowerarm02.{s}"], 0.0, 0.01),
+            (je, f"lowerarm01.{s}", [f"upperarm02.{s}", f"lowerarm01.{s}", f"lowerarm02.{s}"], 0.0, 0.01),
             (jw, f"wrist.{s}", [f"lowerarm02.{s}", f"wrist.{s}"], 0.0, 0.008),
         ):
             hb = H(bone)
             cx = mean_heads[bidx[bone], 0] + sign * off
-            sel = ring(names, 0, cx, hw, box=(mean_heads[bidx[bone]], np.array([1, .1, .1])))
+            sel = ring(names, 0, cx, hw, box=(mean_heads[bidx[bone]], np.array([1, 0.1, 0.1])))
             rings[SMPL_JOINTS[j]] = sel
             c = posed[:, sel].mean(1)
             targets[:, j] = np.stack([hb[:, 0], c[:, 1], c[:, 2]], 1)
@@ -589,11 +627,9 @@ def main(argv=None):
     v_dec, f_dec = decimate(mean_full, faces_full, N_VERTS_TARGET)
     fid, bary, dist_to_surf = closest_point_barycentric(v_dec, mean_full, faces_full)
     rows = np.repeat(np.arange(len(v_dec)), 3)
-    Bmap = sp.csr_matrix((bary.ravel(), (rows, faces_full[fid].ravel())),
-                         shape=(len(v_dec), nv_full))
+    Bmap = sp.csr_matrix((bary.ravel(), (rows, faces_full[fid].ravel())), shape=(len(v_dec), nv_full))
     nv = len(v_dec)
-    log(f"decimated to {nv} vertices / {len(f_dec)} faces; max projection "
-        f"{dist_to_surf.max() * 1e3:.2f} mm")
+    log(f"decimated to {nv} vertices / {len(f_dec)} faces; max projection {dist_to_surf.max() * 1e3:.2f} mm")
 
     # all samples on the decimated vertex set: (n_total, nv, 3)
     X = (Bmap @ posed.transpose(1, 0, 2).reshape(nv_full, -1)).reshape(nv, n_total, 3)
@@ -603,7 +639,7 @@ def main(argv=None):
     Xtr = X[tr].reshape(args.samples, -1)
     mu = Xtr.mean(0)
     U, S, Vt = np.linalg.svd(Xtr - mu, full_matrices=False)
-    var = S ** 2 / (args.samples - 1)
+    var = S**2 / (args.samples - 1)
     std = np.sqrt(var[:N_BETAS])
     pcs = Vt[:N_BETAS].copy()
     # deterministic signs: beta0 = taller; others: largest |component| positive
@@ -631,8 +667,10 @@ def main(argv=None):
         ho_mean_mm = ho_max_mm = float("nan")
     sd = shapedirs[:, :, 0]
     stature_pm2 = [float(np.ptp((v_template + k * sd)[:, 1])) for k in (-2.0, 2.0)]
-    log(f"PC1-10 explain {100 * expl.sum():.3f} % ; held-out error {ho_mean_mm:.3f} mm "
-        f"mean ; stature at beta0=-2/+2: {stature_pm2[0]:.3f}/{stature_pm2[1]:.3f} m")
+    log(
+        f"PC1-10 explain {100 * expl.sum():.3f} % ; held-out error {ho_mean_mm:.3f} mm "
+        f"mean ; stature at beta0=-2/+2: {stature_pm2[0]:.3f}/{stature_pm2[1]:.3f} m"
+    )
 
     # ---------------------------------------------------------------- J_regressor (NNLS)
     log("fitting J_regressor ...")
@@ -661,8 +699,8 @@ def main(argv=None):
             # normal equations of the stacked system [A; lam 1^T; alpha I] w = [b; lam;
             # alpha/K], reduced to an equivalent K x K NNLS problem via Cholesky
             # (same minimiser, much smaller than the 3N x K system)
-            G = A.T @ A + lam ** 2 + alpha ** 2 * np.eye(K)
-            g = A.T @ b + lam ** 2 + alpha ** 2 / K
+            G = A.T @ A + lam**2 + alpha**2 * np.eye(K)
+            g = A.T @ b + lam**2 + alpha**2 / K
             Lc = np.linalg.cholesky(G)
             w, _ = nnls(Lc.T, np.linalg.solve(Lc, g), maxiter=50 * K)
             w[w < 1e-5] = 0.0
@@ -678,8 +716,10 @@ def main(argv=None):
         J_regressor[j, cand] = w
         fit_err[j] = err_j
         n_support[j] = int((w > 0).sum())
-    log(f"J_regressor: support {n_support.min()}-{n_support.max()} vertices/joint, "
-        f"mean fit error {fit_err.mean() * 1e3:.2f} mm (max joint {fit_err.max() * 1e3:.2f})")
+    log(
+        f"J_regressor: support {n_support.min()}-{n_support.max()} vertices/joint, "
+        f"mean fit error {fit_err.mean() * 1e3:.2f} mm (max joint {fit_err.max() * 1e3:.2f})"
+    )
     if args.holdout > 0:
         Jho = np.einsum("jv,nvc->njc", J_regressor, X[ho])
         ho_joint_mm = float(np.linalg.norm(Jho - targets[ho], axis=2).mean() * 1e3)
@@ -709,11 +749,9 @@ def main(argv=None):
     for s, sign in (("L", 1.0), ("R", -1.0)):
         side = "left" if s == "L" else "right"
         eye = Hm[f"eye.{s}"]
-        sel = head_ids[(np.abs(V[head_ids, 1] - eye[1]) < 0.01)
-                       & (np.abs(V[head_ids, 0] - eye[0]) < 0.012)]
+        sel = head_ids[(np.abs(V[head_ids, 1] - eye[1]) < 0.01) & (np.abs(V[head_ids, 0] - eye[0]) < 0.012)]
         extra[f"{side}_eye"] = argbest(sel, V[sel, 2])
-        sel = head_ids[(V[head_ids, 1] > eye[1] - 0.05) & (V[head_ids, 1] < eye[1] + 0.005)
-                       & (np.abs(V[head_ids, 0]) < 0.12)]
+        sel = head_ids[(V[head_ids, 1] > eye[1] - 0.05) & (V[head_ids, 1] < eye[1] + 0.005) & (np.abs(V[head_ids, 0]) < 0.12)]
         extra[f"{side}_ear"] = argbest(sel, sign * V[sel, 0])
         toes = {1: "big_toe", 5: "small_toe"}
         for k, nm in toes.items():
@@ -742,21 +780,18 @@ def main(argv=None):
 
     ours_n = normalised(J, mean_floor, mean_stature, J[0, 2])
     ref_n = normalised(REF_JOINTS, REF_FLOOR, REF_STATURE, REF_JOINTS[0, 2])
-    cmp_names = ["pelvis", "left_hip", "right_hip", "left_knee", "right_knee",
-                 "left_shoulder", "right_shoulder"]
-    dist_norm = {n: round(float(np.linalg.norm(ours_n[SMPL_JOINTS.index(n)]
-                                               - ref_n[SMPL_JOINTS.index(n)]) * 100), 2)
-                 for n in cmp_names}
-    dist_abs = {n: round(float(np.linalg.norm(J[SMPL_JOINTS.index(n)]
-                                              - REF_JOINTS[SMPL_JOINTS.index(n)]) * 100), 2)
-                for n in cmp_names}
-    dist_all_norm = {n: round(float(np.linalg.norm(ours_n[i] - ref_n[i]) * 100), 2)
-                     for i, n in enumerate(SMPL_JOINTS)}
+    cmp_names = ["pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_shoulder", "right_shoulder"]
+    dist_norm = {
+        n: round(float(np.linalg.norm(ours_n[SMPL_JOINTS.index(n)] - ref_n[SMPL_JOINTS.index(n)]) * 100), 2) for n in cmp_names
+    }
+    dist_abs = {
+        n: round(float(np.linalg.norm(J[SMPL_JOINTS.index(n)] - REF_JOINTS[SMPL_JOINTS.index(n)]) * 100), 2) for n in cmp_names
+    }
+    dist_all_norm = {n: round(float(np.linalg.norm(ours_n[i] - ref_n[i]) * 100), 2) for i, n in enumerate(SMPL_JOINTS)}
 
     build_s = time.time() - t_start
     report = {
-        "source": "anny (NAVER LABS Europe) with CC0 MakeHuman/MPFB2 assets; "
-                  "NOT SMPL, contains no SMPL data",
+        "source": "anny (NAVER LABS Europe) with CC0 MakeHuman/MPFB2 assets; NOT SMPL, contains no SMPL data",
         "anny_version": anny.__version__,
         "anny_topology": "anny-noeyes-notongue",
         "anny_vertices": int(nv_full),
@@ -767,8 +802,7 @@ def main(argv=None):
         "holdout_samples": int(args.holdout),
         "seed": int(args.seed),
         "morphological_age_range_years": [args.min_age, args.max_age],
-        "sample_stature_m": {"min": float(stature.min()), "mean": float(stature.mean()),
-                             "max": float(stature.max())},
+        "sample_stature_m": {"min": float(stature.min()), "mean": float(stature.mean()), "max": float(stature.max())},
         "mean_shape_stature_m": mean_stature,
         "mean_shape_floor_y_m": mean_floor,
         "explained_variance_pc1_10": [float(x) for x in expl],
@@ -778,33 +812,38 @@ def main(argv=None):
         "j_regressor_support_vertices": n_support.tolist(),
         "j_regressor_train_fit_error_mm": [round(float(x) * 1e3, 3) for x in fit_err],
         "j_regressor_heldout_error_mm": ho_joint_mm,
-        "joint_convention": {"hip_x_scale": float(kx_hip),
-                             "hip_dy_frac_of_stature": float(dy_hip),
-                             "hip_dy_frac_of_thigh": float(c_hip),
-                             "knee_dy_frac_of_stature": float(dy_knee),
-                             "knee_dy_frac_of_shin": float(c_knee),
-                             "clavicle_share_of_arm_elevation": CLAVICLE_SHARE,
-                             "spine_centring": SPINE_CENTRING},
+        "joint_convention": {
+            "hip_x_scale": float(kx_hip),
+            "hip_dy_frac_of_stature": float(dy_hip),
+            "hip_dy_frac_of_thigh": float(c_hip),
+            "knee_dy_frac_of_stature": float(dy_knee),
+            "knee_dy_frac_of_shin": float(c_knee),
+            "clavicle_share_of_arm_elevation": CLAVICLE_SHARE,
+            "spine_centring": SPINE_CENTRING,
+        },
         "joint_distance_vs_reference_cm_normalised": dist_norm,
         "joint_distance_vs_reference_cm_absolute": dist_abs,
         "joint_distance_vs_reference_cm_normalised_all": dist_all_norm,
         "comparison_note": "normalised: both skeletons with floor at y=0, pelvis z at 0, "
-                           "scaled to 1.70 m stature; absolute: raw rest coordinates",
-        "mean_joints_m": {n: [round(float(c), 4) for c in J[i]]
-                          for i, n in enumerate(SMPL_JOINTS)},
+        "scaled to 1.70 m stature; absolute: raw rest coordinates",
+        "mean_joints_m": {n: [round(float(c), 4) for c in J[i]] for i, n in enumerate(SMPL_JOINTS)},
         "extra_joint_vertex_ids": {n: int(i) for n, i in zip(EXTRA_NAMES, extra_ids)},
         "decimation_max_projection_mm": float(dist_to_surf.max() * 1e3),
         "sample_generation_s": round(t_samples, 1),
         "build_time_s": round(build_s, 1),
     }
-    meta = {k: report[k] for k in ("source", "anny_version", "vertices", "faces", "samples",
-                                   "seed")}
-    meta.update(joint_names=SMPL_JOINTS, extra_joint_names=EXTRA_NAMES,
-                up="+Y", forward="+Z", left="+X", units="m",
-                license="CC0-1.0 (derived from CC0 MakeHuman/MPFB2 assets)")
+    meta = {k: report[k] for k in ("source", "anny_version", "vertices", "faces", "samples", "seed")}
+    meta.update(
+        joint_names=SMPL_JOINTS,
+        extra_joint_names=EXTRA_NAMES,
+        up="+Y",
+        forward="+Z",
+        left="+X",
+        units="m",
+        license="CC0-1.0 (derived from CC0 MakeHuman/MPFB2 assets)",
+    )
 
-    kintree = np.stack([np.array(SMPL_PARENTS, dtype=np.int64),
-                        np.arange(24, dtype=np.int64)])
+    kintree = np.stack([np.array(SMPL_PARENTS, dtype=np.int64), np.arange(24, dtype=np.int64)])
     arrays = dict(
         v_template=v_template.astype(np.float32),
         f=f_dec.astype(np.int32),
@@ -822,8 +861,7 @@ def main(argv=None):
     json_path = os.path.splitext(args.out)[0] + ".json"
     with open(json_path, "w") as fh:
         json.dump(report, fh, indent=2)
-    log(f"wrote {args.out} ({report['npz_bytes'] / 1e6:.2f} MB) and {json_path} "
-        f"in {build_s:.0f} s")
+    log(f"wrote {args.out} ({report['npz_bytes'] / 1e6:.2f} MB) and {json_path} in {build_s:.0f} s")
     return 0
 
 

@@ -26,8 +26,13 @@ def main() -> None:
     if hmr_path.is_file():
         hmr, _ = load_checkpoint(hmr_path)
         # the motion model and fusion act on Gaussians: the hmr checkpoint uses the lift's
-        save_checkpoint(args.out / "glopro_hmr.pt", hmr, {"stage": "image (hmr); motion model and fusion of glopro_lift.pt"},
-                        half=True, share_from=args.out / "glopro_lift.pt")  # fmt: skip
+        save_checkpoint(
+            args.out / "glopro_hmr.pt",
+            hmr,
+            {"stage": "image (hmr); motion model and fusion of glopro_lift.pt"},
+            half=True,
+            share_from=args.out / "glopro_lift.pt",
+        )
         print("glopro_hmr.pt", (args.out / "glopro_hmr.pt").stat().st_size)
 
 

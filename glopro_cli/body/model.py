@@ -75,8 +75,7 @@ class BodyModel:
             self._torch[key] = {
                 # joints grouped by tree depth, so the kinematic chain runs level by level
                 "levels": [
-                    (torch.as_tensor(ix, device=device), torch.as_tensor(self.parents[ix], device=device))
-                    for ix in levels
+                    (torch.as_tensor(ix, device=device), torch.as_tensor(self.parents[ix], device=device)) for ix in levels
                 ],
                 "v_template": t(self.v_template),
                 "shapedirs": t(self.shapedirs),

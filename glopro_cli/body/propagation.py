@@ -31,7 +31,7 @@ import torch
 from ..geometry.camera import project_gaussian
 from ..geometry.rotations import skew
 from .joints import N_SMPL_JOINTS
-from .lbs import Chain, pose_blend, pose_chain, joints45, skin
+from .lbs import Chain, joints45, pose_blend, pose_chain, skin
 from .model import BodyModel
 from .state import ERR_DIM, BodyState, ErrSlices, split_err
 
@@ -76,9 +76,7 @@ def joints45_points(model: BodyModel, chain: Chain) -> Points:
     m = model.tensors(chain.t.dtype, chain.t.device)
     a, b = joint_points(model, chain), vertex_points(model, chain, m["extra_vertex_ids"])
     Pd = None if b.posedirs is None else torch.cat([b.posedirs.new_zeros(N_SMPL_JOINTS, 3, 207), b.posedirs])
-    return Points(
-        torch.cat([a.W, b.W]), torch.cat([a.v_rest, b.v_rest], 1), torch.cat([a.dv_dbetas, b.dv_dbetas]), Pd
-    )
+    return Points(torch.cat([a.W, b.W]), torch.cat([a.v_rest, b.v_rest], 1), torch.cat([a.dv_dbetas, b.dv_dbetas]), Pd)
 
 
 def _parent_rotations(model: BodyModel, chain: Chain) -> torch.Tensor:
@@ -176,8 +174,8 @@ def _covariance_fast(model: BodyModel, chain: Chain, pts: Points, var: torch.Ten
     G66 = G6[..., ci, di]  # (B,24,6mn,6cd)
 
     u, mean = moment_arms(model, chain, pts)  # (24,B,3,P)
-    O = torch.stack([u[:, :, a] * u[:, :, b] for a, b in _SYM], 2).transpose(0, 1)  # (B,24,6,P)
-    cov6 = torch.bmm(G66.reshape(B, 24 * 6, 6).transpose(1, 2), O.reshape(B, 24 * 6, P))  # (B,6,P)
+    outer = torch.stack([u[:, :, a] * u[:, :, b] for a, b in _SYM], 2).transpose(0, 1)  # (B,24,6,P)
+    cov6 = torch.bmm(G66.reshape(B, 24 * 6, 6).transpose(1, 2), outer.reshape(B, 24 * 6, P))  # (B,6,P)
 
     Jb = shape_jacobian(model, chain, pts) * parts["betas"].sqrt()[:, None, None, :]  # (B,P,3,10)
     cov6 = cov6 + torch.stack([(Jb[:, :, a] * Jb[:, :, b]).sum(-1) for a, b in _SYM], 1)
@@ -255,7 +253,7 @@ def monte_carlo(
     while done < n_samples:
         n = min(chunk, n_samples - done)
         d = torch.randn(n, ERR_DIM, dtype=sigma.dtype, device=sigma.device, generator=generator) * sigma
-        batch = state.map(lambda a: a.expand(n, *a.shape[1:])).boxplus(d)
+        batch = state.map(lambda a, n=n: a.expand(n, *a.shape[1:])).boxplus(d)
         pts = joints45(model, pose_chain(model, batch)) if what == "joints" else skin(model, batch).vertices
         a, b = pts.sum(0), torch.einsum("npc,npd->pcd", pts, pts)
         s1, s2 = (a, b) if s1 is None else (s1 + a, s2 + b)

@@ -29,8 +29,8 @@ from ..geometry.rotations import (
     quat_identity,
     quat_normalize,
     quat_product,
-    rotmat_to_quat,
     quat_to_rotvec,
+    rotmat_to_quat,
 )
 
 N_BETAS = 10
@@ -74,7 +74,7 @@ class BodyState:
 
     # -- construction -------------------------------------------------------------------------
     @classmethod
-    def neutral(cls, *batch: int, dtype=torch.float32, device=None, depth: float = 0.0) -> "BodyState":
+    def neutral(cls, *batch: int, dtype=torch.float32, device=None, depth: float = 0.0) -> BodyState:
         """Mean shape, zero posture, identity orientation, pelvis at (0, 0, depth)."""
         r = torch.zeros(*batch, 3, dtype=dtype, device=device)
         r[..., 2] = depth
@@ -86,7 +86,7 @@ class BodyState:
         )
 
     @classmethod
-    def unpack(cls, xi: torch.Tensor) -> "BodyState":
+    def unpack(cls, xi: torch.Tensor) -> BodyState:
         """From the flat mean (..., 109)."""
         if xi.shape[-1] != MEAN_DIM:
             raise ValueError(f"a body-state mean has {MEAN_DIM} numbers, got {xi.shape[-1]}")
@@ -101,12 +101,10 @@ class BodyState:
     def pack(self) -> torch.Tensor:
         """The flat mean (..., 109)."""
         batch = self.betas.shape[:-1]
-        return torch.cat(
-            [self.betas, self.theta.reshape(*batch, N_BODY_JOINTS * 4), self.r_CH, self.q_CH], -1
-        )
+        return torch.cat([self.betas, self.theta.reshape(*batch, N_BODY_JOINTS * 4), self.r_CH, self.q_CH], -1)
 
     # -- manifold operations ------------------------------------------------------------------
-    def boxplus(self, dxi: torch.Tensor) -> "BodyState":
+    def boxplus(self, dxi: torch.Tensor) -> BodyState:
         """``xi ⊞ dxi``: vector parts add, rotations are perturbed on the left."""
         d = split_err(dxi)
         return BodyState(
@@ -116,7 +114,7 @@ class BodyState:
             q_CH=quat_boxplus(self.q_CH, d["q_CH"]),
         )
 
-    def boxminus(self, other: "BodyState") -> torch.Tensor:
+    def boxminus(self, other: BodyState) -> torch.Tensor:
         """``self ⊟ other`` (..., 85): the error state with ``other ⊞ (self ⊟ other) = self``."""
         return join_err(
             betas=self.betas - other.betas,
@@ -125,7 +123,7 @@ class BodyState:
             q_CH=quat_boxminus(self.q_CH, other.q_CH),
         )
 
-    def normalized(self) -> "BodyState":
+    def normalized(self) -> BodyState:
         """Quaternions re-normalised and made w >= 0 (after a network or an average)."""
         return BodyState(
             self.betas,
@@ -144,23 +142,25 @@ class BodyState:
             "transl": self.r_CH - J0,
         }
 
-    def map(self, fn) -> "BodyState":
+    def map(self, fn) -> BodyState:
         """Apply ``fn`` to every tensor (indexing, .to(), detach ...)."""
         return BodyState(fn(self.betas), fn(self.theta), fn(self.r_CH), fn(self.q_CH))
 
-    def transformed(self, T_AB: torch.Tensor) -> "BodyState":
+    def transformed(self, T_AB: torch.Tensor) -> BodyState:
         """The root pose moved from frame B to frame A (T_AB (..., 4, 4)): ``r_A = R r_B + t``,
         ``q_A = q(R) ⊗ q_B``; shape and posture are frame-free."""
         R, t = T_AB[..., :3, :3], T_AB[..., :3, 3]
-        return BodyState(self.betas, self.theta, (R @ self.r_CH[..., None])[..., 0] + t, quat_product(rotmat_to_quat(R), self.q_CH))
+        return BodyState(
+            self.betas, self.theta, (R @ self.r_CH[..., None])[..., 0] + t, quat_product(rotmat_to_quat(R), self.q_CH)
+        )
 
     @staticmethod
-    def cat(states: list["BodyState"]) -> "BodyState":
+    def cat(states: list[BodyState]) -> BodyState:
         """Batches joined along the first axis."""
         return BodyState(*(torch.cat([getattr(s, f) for s in states]) for f in STATE_FIELDS))
 
     @staticmethod
-    def where(mask: torch.Tensor, a: "BodyState", b: "BodyState") -> "BodyState":
+    def where(mask: torch.Tensor, a: BodyState, b: BodyState) -> BodyState:
         """Row-wise ``a`` where ``mask`` (B,) else ``b``."""
 
         def pick(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

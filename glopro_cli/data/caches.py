@@ -3,8 +3,8 @@ list the sequences of the splits, skip those whose cache exists, build the rest.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Callable, Iterable
 
 from ..io.threedpw import read_3dpw
 from .observations import build_crops, build_observations, cache_path, crops_path
@@ -15,9 +15,13 @@ Progress = Callable[[str, int], Callable[[], None]]
 
 
 def _build_missing(
-    root: Path, splits: Iterable[str], cached: Callable[[str], Path], build: Callable[[Path], object],
-    label: str, progress: Progress | None,
-) -> int:  # fmt: skip
+    root: Path,
+    splits: Iterable[str],
+    cached: Callable[[str], Path],
+    build: Callable[[Path], object],
+    label: str,
+    progress: Progress | None,
+) -> int:
     """Build every sequence of ``splits`` whose cache file (``cached(name)``) is missing; a cache
     that exists is kept (delete it to rebuild). Returns how many were built."""
     files = [f for s in splits for f in sequence_files(root, s)]
@@ -31,9 +35,7 @@ def _build_missing(
     return len(todo)
 
 
-def ensure_observations(
-    root: Path, splits: Iterable[str], source: str, seed: int = 0, progress: Progress | None = None
-) -> int:
+def ensure_observations(root: Path, splits: Iterable[str], source: str, seed: int = 0, progress: Progress | None = None) -> int:
     """The observation cache of ``source`` (landmarks | detector | gt) for every sequence."""
     detector = None
     if source in ("detector", "landmarks"):
@@ -41,17 +43,29 @@ def ensure_observations(
 
         detector = BlazePose()
     return _build_missing(
-        root, splits, lambda name: cache_path(root, source, name),
-        lambda f: build_observations(f, source, detector, seed=seed), f"observations ({source})", progress,
-    )  # fmt: skip
+        root,
+        splits,
+        lambda name: cache_path(root, source, name),
+        lambda f: build_observations(f, source, detector, seed=seed),
+        f"observations ({source})",
+        progress,
+    )
 
 
 def ensure_crops(
-    root: Path, splits: Iterable[str], size: int, source: str = "landmarks", every: int = 2,
+    root: Path,
+    splits: Iterable[str],
+    size: int,
+    source: str = "landmarks",
+    every: int = 2,
     progress: Progress | None = None,
-) -> int:  # fmt: skip
+) -> int:
     """The hmr image model's virtual-camera crops (``size`` px) for every sequence."""
     return _build_missing(
-        root, splits, lambda name: crops_path(root, name, size),
-        lambda f: build_crops(f, size, every=every, source=source), f"crops ({size} px)", progress,
-    )  # fmt: skip
+        root,
+        splits,
+        lambda name: crops_path(root, name, size),
+        lambda f: build_crops(f, size, every=every, source=source),
+        f"crops ({size} px)",
+        progress,
+    )

@@ -21,13 +21,13 @@ import numpy as np
 import torch
 
 from ..body.state import BodyState
-from ..errors import GloProError
-from ..io.atomic import atomic_path
-from ..keypoints import OPENPOSE18_TO_BLAZEPOSE33
 from ..detect.nms import iou as box_iou
-from ..io.threedpw import Sequence3DPW, read_3dpw
-from ..models.image import ImageInput
+from ..errors import GloProError
 from ..geometry.camera import Intrinsics
+from ..io.atomic import atomic_path
+from ..io.threedpw import Sequence3DPW, read_3dpw
+from ..keypoints import OPENPOSE18_TO_BLAZEPOSE33
+from ..models.image import ImageInput
 from ..models.inputs import lift_input
 
 GT_KP_SIGMA = 0.012  # nominal σ of a GT keypoint, as a fraction of the box height
@@ -79,9 +79,12 @@ def gt_observations(seq: Sequence3DPW, rng: np.random.Generator) -> dict:
     """Observations from the GT 2D keypoints with noise of the nominal σ (the fallback source)."""
     P, N = seq.n_persons, seq.n_frames
     out = {
-        "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
-        "conf": np.zeros((P, N, 33)), "bbox": np.zeros((P, N, 4)), "found": np.zeros((P, N), bool),
-    }  # fmt: skip
+        "kp": np.zeros((P, N, 33, 2)),
+        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)),
+        "bbox": np.zeros((P, N, 4)),
+        "found": np.zeros((P, N), bool),
+    }
     for i in range(P):
         box, has = gt_keypoint_box(seq.poses2d[i])
         sigma = GT_KP_SIGMA * np.maximum(box[:, 3] - box[:, 1], 1.0)
@@ -109,9 +112,12 @@ def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
     1920×1080 frame this cuts the tiled pass from over a hundred detector runs to about twenty."""
     P, N = seq.n_persons, seq.n_frames
     out = {
-        "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
-        "conf": np.zeros((P, N, 33)), "bbox": np.zeros((P, N, 4)), "found": np.zeros((P, N), bool),
-    }  # fmt: skip
+        "kp": np.zeros((P, N, 33, 2)),
+        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)),
+        "bbox": np.zeros((P, N, 4)),
+        "found": np.zeros((P, N), bool),
+    }
     gt = [gt_keypoint_box(seq.poses2d[i]) for i in range(P)]
     detector.reset()
     w = int(round(2 * seq.K[0, 2]))
@@ -173,9 +179,12 @@ def landmark_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
 
     P, N = seq.n_persons, seq.n_frames
     out = {
-        "kp": np.zeros((P, N, 33, 2)), "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
-        "conf": np.zeros((P, N, 33)), "bbox": np.zeros((P, N, 4)), "found": np.zeros((P, N), bool),
-    }  # fmt: skip
+        "kp": np.zeros((P, N, 33, 2)),
+        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)),
+        "bbox": np.zeros((P, N, 4)),
+        "found": np.zeros((P, N), bool),
+    }
     for k, image in seq.frames():
         for i in range(P):
             align = gt_roi(seq.poses2d[i, k])
@@ -243,13 +252,16 @@ class Observations:
         fields = ("keypoints", "kp_cov", "confidence", "log_scale", "R_VC")
         cat = ImageInput(*(torch.stack([getattr(r, f)[k] for r, k in zip(rows, frames)]) for f in fields))
         return ObservationBatch(
-            torch.as_tensor(np.array([bool(o.found[k]) for o, k in zip(obs, frames)])), cat,
-            f32([o.kp[k] for o, k in zip(obs, frames)]), f32([o.kp_cov[k] + 1e-3 * np.eye(2) for o, k in zip(obs, frames)]),
-            f32([o.conf[k] for o, k in zip(obs, frames)]), f32([o.bbox[k] for o, k in zip(obs, frames)]),
-        )  # fmt: skip
+            torch.as_tensor(np.array([bool(o.found[k]) for o, k in zip(obs, frames)])),
+            cat,
+            f32([o.kp[k] for o, k in zip(obs, frames)]),
+            f32([o.kp_cov[k] + 1e-3 * np.eye(2) for o, k in zip(obs, frames)]),
+            f32([o.conf[k] for o, k in zip(obs, frames)]),
+            f32([o.bbox[k] for o, k in zip(obs, frames)]),
+        )
 
     @staticmethod
-    def training_batch(obs_by_track: dict, windows, n: int, crops: "CropSet | None" = None, rng=None):
+    def training_batch(obs_by_track: dict, windows, n: int, crops: CropSet | None = None, rng=None):
         """(ImageInput, gt BodyState, K, kp, kp_cov, conf, scale) for n frames with a detection;
         with ``crops`` (the hmr stage) the frames are those with a cached crop, which the
         ImageInput then carries as its image."""
@@ -277,6 +289,7 @@ class Observations:
 
 
 # -- RGB crops for the hmr image model -----------------------------------------------------------
+
 
 def crops_path(root: str | Path, name: str, size: int) -> Path:
     return Path(root) / "observations" / f"crops{size}" / f"{name}.npz"
@@ -310,8 +323,12 @@ def build_crops(seq_path: Path, size: int = 128, every: int = 2, source: str = "
     path = crops_path(root, seq.name, size)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path, suffix=".part.npz") as tmp:
-        np.savez(tmp, crops=np.stack(crops) if crops else np.zeros((0, size, size, 3), np.uint8),
-                 person=np.array(person, np.int64), frame=np.array(frame, np.int64))  # fmt: skip
+        np.savez(
+            tmp,
+            crops=np.stack(crops) if crops else np.zeros((0, size, size, 3), np.uint8),
+            person=np.array(person, np.int64),
+            frame=np.array(frame, np.int64),
+        )
     return path
 
 

@@ -34,7 +34,6 @@ class PersonTrack:
     intrinsics: Intrinsics
     gender: str = "n"
 
-
     @property
     def n_frames(self) -> int:
         return self.T_WC.shape[0]
@@ -73,9 +72,16 @@ def load_tracks(seq_path: str | Path, body: BodyModel, bodies_by_gender: dict[st
         gt_body = (bodies_by_gender or {}).get(g, body)
         out.append(
             PersonTrack(
-                name=seq.name, person=i, gt_C=to_camera(world_states(seq, gt_body, i), T_CW), T_WC=T_WC, K=K,
-                valid=torch.as_tensor(seq.campose_valid[i]), poses2d=seq.poses2d[i], intrinsics=intr, gender=g,
-            )  # fmt: skip
+                name=seq.name,
+                person=i,
+                gt_C=to_camera(world_states(seq, gt_body, i), T_CW),
+                T_WC=T_WC,
+                K=K,
+                valid=torch.as_tensor(seq.campose_valid[i]),
+                poses2d=seq.poses2d[i],
+                intrinsics=intr,
+                gender=g,
+            )
         )
     return out
 

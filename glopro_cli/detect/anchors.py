@@ -44,8 +44,9 @@ def sigmoid(x: np.ndarray) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-np.clip(x, -80.0, 80.0)))
 
 
-def decode_detections(raw_boxes: np.ndarray, raw_scores: np.ndarray, anchors: np.ndarray = ANCHORS,
-                      input_size: int = INPUT_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def decode_detections(
+    raw_boxes: np.ndarray, raw_scores: np.ndarray, anchors: np.ndarray = ANCHORS, input_size: int = INPUT_SIZE
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw outputs (A, 12) and (A,) or (A, 1) -> boxes (A, 4) x0 y0 x1 y1, keypoints (A, 4, 2),
     scores (A,), all in [0, 1] input coordinates.
 

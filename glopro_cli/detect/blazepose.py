@@ -91,8 +91,15 @@ class BlazePose:
     the .tflite files are (default: the user cache; fetched there on first use).
     """
 
-    def __init__(self, tiles="auto", max_people: int = 8, track_rois: bool = True, min_score: float = 0.5,
-                 model_dir: str | Path | None = None, detect_every: int = DETECT_EVERY):  # fmt: skip
+    def __init__(
+        self,
+        tiles="auto",
+        max_people: int = 8,
+        track_rois: bool = True,
+        min_score: float = 0.5,
+        model_dir: str | Path | None = None,
+        detect_every: int = DETECT_EVERY,
+    ):
         if not (tiles in ("auto", "off") or (isinstance(tiles, int) and not isinstance(tiles, bool) and tiles >= 32)):
             raise GloProError(f"tiles must be 'auto', 'off' or a tile side of at least 32 pixels, got {tiles!r}")
         if max_people < 1:
@@ -186,7 +193,12 @@ class BlazePose:
             if not (np.isfinite(roi.size) and roi.size > 4):
                 continue
             r = self.landmarks(image, roi)
-            if r.score < MIN_LANDMARK_SCORE or r.support < MIN_SUPPORT or not np.isfinite(r.keypoints).all() or not np.isfinite(r.kp_cov).all():
+            if (
+                r.score < MIN_LANDMARK_SCORE
+                or r.support < MIN_SUPPORT
+                or not np.isfinite(r.keypoints).all()
+                or not np.isfinite(r.kp_cov).all()
+            ):
                 continue
             xy = r.keypoints[:, :2]
             bbox = np.concatenate([xy.min(0), xy.max(0)])

@@ -104,8 +104,9 @@ def box_focal(K: Intrinsics, bbox: np.ndarray, size: int = CROP_SIZE, scale: flo
     return float(size / (2.0 * np.tan(max(theta, 1e-6) / 2.0)))
 
 
-def crop_geometry(K: Intrinsics, bboxes: np.ndarray, keypoints: np.ndarray, kp_cov: np.ndarray,
-                  size: int = CROP_SIZE, scale: float = BOX_SCALE) -> CropGeometry:
+def crop_geometry(
+    K: Intrinsics, bboxes: np.ndarray, keypoints: np.ndarray, kp_cov: np.ndarray, size: int = CROP_SIZE, scale: float = BOX_SCALE
+) -> CropGeometry:
     """Batched, keypoints only (no image warp; for the lifting model).
 
     bboxes (B, 4), keypoints (B, J, 3) x, y, visibility, kp_cov (B, J, 2, 2) in real pixels ->
@@ -147,8 +148,7 @@ def _warp(image: np.ndarray, K: Intrinsics, H: np.ndarray, size: int) -> np.ndar
     return cv2.remap(image, maps[..., 0], maps[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
 
 
-def make_crop(image_rgb: np.ndarray, K: Intrinsics, det: Detection, size: int = CROP_SIZE,
-              scale: float = BOX_SCALE) -> Crop:
+def make_crop(image_rgb: np.ndarray, K: Intrinsics, det: Detection, size: int = CROP_SIZE, scale: float = BOX_SCALE) -> Crop:
     """The virtual-camera crop of one detection from an RGB frame (H, W, 3) uint8."""
     img = np.asarray(image_rgb)
     if img.ndim != 3 or img.shape[2] != 3:
@@ -156,5 +156,4 @@ def make_crop(image_rgb: np.ndarray, K: Intrinsics, det: Detection, size: int = 
     if (img.shape[1], img.shape[0]) != (K.width, K.height):
         raise GloProError(f"frame is {img.shape[1]}x{img.shape[0]} but the intrinsics are for {K.width}x{K.height}")
     g = crop_geometry(K, det.bbox[None], det.keypoints[None], det.kp_cov[None], size, scale)
-    return Crop(_warp(img, K, g.H[0], size), g.R_VC[0], g.K_V[0], g.H[0], float(g.focal[0]),
-                g.keypoints[0], g.kp_cov[0], size)  # fmt: skip
+    return Crop(_warp(img, K, g.H[0], size), g.R_VC[0], g.K_V[0], g.H[0], float(g.focal[0]), g.keypoints[0], g.kp_cov[0], size)

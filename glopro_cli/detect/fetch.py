@@ -19,9 +19,19 @@ from ..paths import cache_dir, sha256_of
 WHEEL = "mediapipe==0.10.14"
 # pip picks this one wheel whatever the local platform: the two .tflite files are platform-free
 PIP_ARGS = (
-    "download", WHEEL, "--no-deps", "--only-binary=:all:", "--platform", "manylinux2014_x86_64",
-    "--python-version", "3.11", "--implementation", "cp", "--abi", "cp311",
-)  # fmt: skip
+    "download",
+    WHEEL,
+    "--no-deps",
+    "--only-binary=:all:",
+    "--platform",
+    "manylinux2014_x86_64",
+    "--python-version",
+    "3.11",
+    "--implementation",
+    "cp",
+    "--abi",
+    "cp311",
+)
 
 
 @dataclass(frozen=True)
@@ -64,10 +74,15 @@ def model_status(model_dir: Path | None = None) -> list[dict]:
     for m in MODELS:
         p = d / m.name
         there = p.is_file()
-        rows.append({
-            "name": m.name, "path": str(p), "present": there, "size": p.stat().st_size if there else 0,
-            "sha256_ok": there and sha256_of(p) == m.sha256,
-        })  # fmt: skip
+        rows.append(
+            {
+                "name": m.name,
+                "path": str(p),
+                "present": there,
+                "size": p.stat().st_size if there else 0,
+                "sha256_ok": there and sha256_of(p) == m.sha256,
+            }
+        )
     return rows
 
 
@@ -137,7 +152,6 @@ def ensure_models(model_dir: Path | None = None, log=None) -> dict[str, Path]:
         p = d / m.name
         got = sha256_of(p)
         if got != m.sha256:
-            raise GloProError(f"sha256 {got[:12]}… does not match the expected {m.sha256[:12]}…; "
-                              f"run `glopro models fetch`", p)  # fmt: skip
+            raise GloProError(f"sha256 {got[:12]}… does not match the expected {m.sha256[:12]}…; run `glopro models fetch`", p)
         out[m.name] = p
     return out

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GloProError
-from ..io.files import read_text
 from ..io.atomic import atomic_path
+from ..io.files import read_text
 from .detection import Detection
 
 FORMAT = "glopro-detections"
@@ -49,17 +49,27 @@ def default_kp_cov(bbox: np.ndarray, n: int = N_KP, fraction: float = DEFAULT_CO
 def detection_to_json(d: Detection) -> dict:
     """One person as a JSON object (floats rounded to what pixels warrant)."""
     r = lambda a, k=2: np.round(np.asarray(a, np.float64), k).tolist()  # noqa: E731
-    return {"bbox": r(d.bbox), "score": round(float(d.score), 4), "keypoints": r(d.keypoints, 3),
-            "presence": r(d.presence, 3), "kp_cov": r(d.kp_cov, 3)}  # fmt: skip
+    return {
+        "bbox": r(d.bbox),
+        "score": round(float(d.score), 4),
+        "keypoints": r(d.keypoints, 3),
+        "presence": r(d.presence, 3),
+        "kp_cov": r(d.kp_cov, 3),
+    }
 
 
-def write_detections(path: str | Path, frames: dict[int, list[Detection]], width: int, height: int,
-                     video: str | None = None) -> None:
+def write_detections(
+    path: str | Path, frames: dict[int, list[Detection]], width: int, height: int, video: str | None = None
+) -> None:
     """Write ``{frame index: detections}`` atomically (a temporary file renamed when complete)."""
     doc = {
-        "format": FORMAT, "version": VERSION, "video": video, "width": int(width), "height": int(height),
+        "format": FORMAT,
+        "version": VERSION,
+        "video": video,
+        "width": int(width),
+        "height": int(height),
         "frames": [{"frame": int(k), "persons": [detection_to_json(d) for d in frames[k]]} for k in sorted(frames)],
-    }  # fmt: skip
+    }
     with atomic_path(path) as tmp:
         with open(tmp, "w") as f:
             json.dump(doc, f, separators=(",", ":"))
@@ -121,7 +131,7 @@ def read_detections(path: str | Path) -> tuple[dict, dict[int, list[Detection]]]
     except json.JSONDecodeError as e:
         raise GloProError(f"not valid JSON ({e.msg})", path, f"line {e.lineno}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise GloProError(f"not a detections file (expected \"format\": \"{FORMAT}\")", path)
+        raise GloProError(f'not a detections file (expected "format": "{FORMAT}")', path)
     if doc.get("version") != VERSION:
         raise GloProError(f"unsupported version {doc.get('version')!r} (this reader knows {VERSION})", path)
     for key in ("width", "height"):

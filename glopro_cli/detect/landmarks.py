@@ -25,7 +25,6 @@ COV_FLOOR_CELLS2 = 0.5**2
 UNSURE_VAR_CELLS2 = (HEATMAP_KERNEL // 2) ** 2
 
 
-
 @dataclass(frozen=True)
 class Roi:
     """A rotated square around a person: centre (cx, cy) and side ``size`` in image pixels,
@@ -37,7 +36,7 @@ class Roi:
     angle: float
 
     @classmethod
-    def from_alignment(cls, centre: np.ndarray, scale_point: np.ndarray, scale: float = ROI_SCALE) -> "Roi":
+    def from_alignment(cls, centre: np.ndarray, scale_point: np.ndarray, scale: float = ROI_SCALE) -> Roi:
         """The ROI BlazePose derives from two alignment points (detector keypoints 0 and 1, or
         landmarks 33 and 34): centred on the hip centre, side 2·|p1 − p0|·1.25, rotated so that
         p0 → p1 points up in the crop."""
@@ -60,8 +59,13 @@ class Roi:
         A = self.linear()
         half = LANDMARK_INPUT / 2.0 - 0.5  # crop pixel index i sits at continuous i + 0.5
         M = np.concatenate([A, (np.array([self.cx, self.cy]) - A @ [half, half])[:, None]], 1)
-        return cv2.warpAffine(image, M, (LANDMARK_INPUT, LANDMARK_INPUT),
-                              flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+        return cv2.warpAffine(
+            image,
+            M,
+            (LANDMARK_INPUT, LANDMARK_INPUT),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
 
     def box(self) -> np.ndarray:
         """Axis-aligned box (4,) around the rotated square."""
@@ -146,5 +150,4 @@ def decode_landmarks(roi: Roi, raw: np.ndarray, heatmap: np.ndarray, flag: float
     J = roi.linear() * cell
     cov_img = J @ cov_cells @ J.T
     kps = np.concatenate([xy[:N_BODY], sigmoid(lm[:N_BODY, 3:4])], 1)
-    return LandmarkResult(kps, sigmoid(lm[:N_BODY, 4]), cov_img, xy[N_BODY : N_BODY + 2], float(flag),
-                          float(confident.mean()))
+    return LandmarkResult(kps, sigmoid(lm[:N_BODY, 4]), cov_img, xy[N_BODY : N_BODY + 2], float(flag), float(confident.mean()))

@@ -19,8 +19,13 @@ def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
-def weighted_nms(boxes: np.ndarray, scores: np.ndarray, keypoints: np.ndarray | None = None,
-                 iou_threshold: float = 0.3, max_out: int | None = None):
+def weighted_nms(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    keypoints: np.ndarray | None = None,
+    iou_threshold: float = 0.3,
+    max_out: int | None = None,
+):
     """Weighted NMS: take the best remaining box, blend it with every remaining box that overlaps
     it by more than ``iou_threshold`` (score-weighted mean of boxes and keypoints), keep the best
     score, remove the cluster, repeat.

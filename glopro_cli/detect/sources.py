@@ -13,8 +13,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from ..errors import GloProError
-from ..keypoints import BLAZEPOSE_FROM_OPENPOSE18
 from ..io.threedpw import Sequence3DPW
+from ..keypoints import BLAZEPOSE_FROM_OPENPOSE18
 from .detection import Detection
 from .json_io import read_detections
 
@@ -23,9 +23,23 @@ N_KP = 33
 # the others sit on a nearby mapped landmark, with zero visibility and presence (the position
 # only keeps them plausible for code that ignores visibility)
 NEAREST_MAPPED = {
-    1: 2, 3: 2, 4: 5, 6: 5, 9: 0, 10: 0, 17: 15, 19: 15, 21: 15, 18: 16, 20: 16, 22: 16,
-    29: 27, 31: 27, 30: 28, 32: 28,
-}  # fmt: skip
+    1: 2,
+    3: 2,
+    4: 5,
+    6: 5,
+    9: 0,
+    10: 0,
+    17: 15,
+    19: 15,
+    21: 15,
+    18: 16,
+    20: 16,
+    22: 16,
+    29: 27,
+    31: 27,
+    30: 28,
+    32: 28,
+}
 CONFIDENT = 0.3  # OpenPose confidence from which a keypoint counts
 MIN_CONFIDENT = 3  # fewer confident keypoints than this: no box
 BOX_PAD = 0.1  # keypoint boxes grow by this share of their larger side on each side (head top, feet)
@@ -82,14 +96,18 @@ class DetectionsJsonSource:
             raise GloProError(f"detections are for a {w}x{h} video but this one is {width}x{height}", self.path)
         if n_frames > 0 and self.frames and max(self.frames) >= n_frames:
             k = max(self.frames)
-            raise GloProError(f"detections for frame {k}, but the video has {n_frames} frames (0..{n_frames - 1})",
-                              self.path, f"frame {k}")  # fmt: skip
+            raise GloProError(
+                f"detections for frame {k}, but the video has {n_frames} frames (0..{n_frames - 1})", self.path, f"frame {k}"
+            )
         for k in sorted(self.frames):
             for j, d in enumerate(self.frames[k]):
                 x0, y0, x1, y1 = d.bbox
                 if x1 < 0 or y1 < 0 or x0 > width - 1 or y0 > height - 1:
-                    raise GloProError(f"bbox {np.round(d.bbox, 1).tolist()} lies wholly outside the {width}x{height} image",
-                                      self.path, f"frame {k} person {j}")  # fmt: skip
+                    raise GloProError(
+                        f"bbox {np.round(d.bbox, 1).tolist()} lies wholly outside the {width}x{height} image",
+                        self.path,
+                        f"frame {k} person {j}",
+                    )
 
 
 def openpose18_to_detection(kp18: np.ndarray, person: int | None = None) -> Detection | None:
@@ -121,8 +139,7 @@ def openpose18_to_detection(kp18: np.ndarray, person: int | None = None) -> Dete
         if kps[near, 2] > 0:
             kps[b, :2] = kps[near, :2]
     cov = var[:, None, None] * np.eye(2)
-    return Detection(bbox=bbox, score=float(k[ok, 2].mean()), keypoints=kps, presence=presence, kp_cov=cov,
-                     person=person)  # fmt: skip
+    return Detection(bbox=bbox, score=float(k[ok, 2].mean()), keypoints=kps, presence=presence, kp_cov=cov, person=person)
 
 
 class ThreeDPWSource:

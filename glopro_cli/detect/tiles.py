@@ -31,8 +31,9 @@ def _axis_centres(length: int, side: float, overlap: float) -> np.ndarray:
     return np.linspace(first, last, n)
 
 
-def tile_regions(width: int, height: int, tiles="auto", min_tile: int = MIN_TILE,
-                 overlap: float = TILE_OVERLAP) -> list[tuple[float, float, float]]:
+def tile_regions(
+    width: int, height: int, tiles="auto", min_tile: int = MIN_TILE, overlap: float = TILE_OVERLAP
+) -> list[tuple[float, float, float]]:
     """Detector regions ``(cx, cy, side)`` for a ``width``×``height`` frame.
 
     ``tiles``: ``"off"`` the letterboxed frame only; ``"auto"`` the frame plus a pyramid of tile

@@ -128,7 +128,12 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     log("models and propagation")
     K, T_WC, dets = _gt_clip(body, 12, 1)
     d = next(x for x in dets if x)[0]
-    kp, cov, conf, box = d.keypoints[None, :, :2], d.kp_cov[None] + 1e-3 * np.eye(2), (d.keypoints[:, 2] * d.presence)[None], d.bbox[None]
+    kp, cov, conf, box = (
+        d.keypoints[None, :, :2],
+        d.kp_cov[None] + 1e-3 * np.eye(2),
+        (d.keypoints[:, 2] * d.presence)[None],
+        d.bbox[None],
+    )
     with torch.inference_mode():
         obs = lift_input(kp, cov, conf, box, K)
         out["lift_input_ms_per_person"] = median_ms(lambda: lift_input(kp, cov, conf, box, K), repeats)

@@ -62,9 +62,7 @@ def accel_error(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None
     return 1000 * _masked_mean(np.linalg.norm(a - b, axis=-1).mean(-1), m)
 
 
-def chunked_world_mpjpe(
-    pred: np.ndarray, gt: np.ndarray, chunk: int = 100, fit_frames: int | None = 2
-) -> float:
+def chunked_world_mpjpe(pred: np.ndarray, gt: np.ndarray, chunk: int = 100, fit_frames: int | None = 2) -> float:
     """W-MPJPE100 (``fit_frames=2``: similarity fit on each chunk's first 2 frames) or
     WA-MPJPE100 (``fit_frames=None``: fit on the whole chunk), as in WHAM/GVHMR. (T,J,3) -> mm."""
     errs = []

@@ -10,8 +10,21 @@ import pandas as pd
 
 from ..io.atomic import atomic_path
 
-TABLE_COLUMNS = ("G-MPJPE", "PA-MPJPE", "G-PVE", "G-Accel", "W-MPJPE100", "WA-MPJPE100", "RTE%", "jitter",
-                 "foot_sliding_mm", "G-MPJPE_observed", "G-MPJPE_unobserved", "coverage95", "state_NLL")  # fmt: skip
+TABLE_COLUMNS = (
+    "G-MPJPE",
+    "PA-MPJPE",
+    "G-PVE",
+    "G-Accel",
+    "W-MPJPE100",
+    "WA-MPJPE100",
+    "RTE%",
+    "jitter",
+    "foot_sliding_mm",
+    "G-MPJPE_observed",
+    "G-MPJPE_unobserved",
+    "coverage95",
+    "state_NLL",
+)
 
 
 def write_reports(rows: list[dict], out: Path, title: str = "GloPro evaluation") -> pd.DataFrame:
@@ -28,14 +41,26 @@ def write_reports(rows: list[dict], out: Path, title: str = "GloPro evaluation")
     cols = [c for c in TABLE_COLUMNS if c in table]
     # frame-weighted means per variant (every frame counts once)
     summary = table.groupby("variant", sort=False).apply(
-        lambda d: pd.Series({c: np.average(d[c].dropna(), weights=d.loc[d[c].notna(), "frames"]) if d[c].notna().any() else np.nan for c in cols}),
+        lambda d: pd.Series(
+            {c: np.average(d[c].dropna(), weights=d.loc[d[c].notna(), "frames"]) if d[c].notna().any() else np.nan for c in cols}
+        ),
         include_groups=False,
-    )  # fmt: skip
-    lines = [f"# {title}", "", f"{table['sequence'].nunique()} sequences, {len(table) // max(table['variant'].nunique(), 1)} "
-             "person tracks; errors in mm (G-Accel in mm/frame², RTE in %, jitter in 10 m/s³); means weighted by frames.", "",
-             "| variant | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]  # fmt: skip
+    )
+    lines = [
+        f"# {title}",
+        "",
+        f"{table['sequence'].nunique()} sequences, {len(table) // max(table['variant'].nunique(), 1)} "
+        "person tracks; errors in mm (G-Accel in mm/frame², RTE in %, jitter in 10 m/s³); means weighted by frames.",
+        "",
+        "| variant | " + " | ".join(cols) + " |",
+        "|---|" + "---|" * len(cols),
+    ]
     for name, r in summary.iterrows():
-        lines.append(f"| {name} | " + " | ".join("—" if pd.isna(r[c]) else (f"{r[c]:.3f}" if c.startswith("coverage") else f"{r[c]:.1f}") for c in cols) + " |")
+        lines.append(
+            f"| {name} | "
+            + " | ".join("—" if pd.isna(r[c]) else (f"{r[c]:.3f}" if c.startswith("coverage") else f"{r[c]:.1f}") for c in cols)
+            + " |"
+        )
     with atomic_path(out / "summary.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
 

@@ -4,27 +4,27 @@ causal model and the GT to the metric functions. No metric is computed here."""
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
+from ..body.joints import N_SMPL_JOINTS
 from ..body.lbs import joints45, pose_chain, skin
 from ..body.model import BodyModel
 from ..body.propagation import joints45_points, propagate_points
-from ..body.joints import N_SMPL_JOINTS
 from ..body.state import ERR_DIM, BodyState, ErrSlices
+from ..data.observations import TrackObservations, load_observations
+from ..data.sequences import PersonTrack, load_tracks, sequence_files
 from ..errors import GloProError
 from ..geometry.camera import pixel_rays
-from ..models.gaussian import BodyGaussian
 from ..models.checkpoint import load_checkpoint
 from ..models.filter import FilterConfig
+from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.layers import mean_raw, raw_to_state
-from ..data.sequences import PersonTrack, load_tracks, sequence_files
-from ..data.observations import TrackObservations, load_observations
 from . import metrics as M
 
 FOOT_IDS = (29, 30, 31, 32, 33, 34)  # toes and heels among the 45 joints
@@ -148,7 +148,9 @@ def evaluate_person(
         "jitter": M.jitter(pj[:, :J24]),
         "foot_sliding_mm": M.foot_sliding(pj[:, list(FOOT_IDS)], gj[:, list(FOOT_IDS)]),
         "G-MPJPE_observed": M.mpjpe(pj[:, :J24], gj[:, :J24], pred.observed[idx]) if pred.observed[idx].any() else float("nan"),
-        "G-MPJPE_unobserved": M.mpjpe(pj[:, :J24], gj[:, :J24], ~pred.observed[idx]) if (~pred.observed[idx]).any() else float("nan"),
+        "G-MPJPE_unobserved": M.mpjpe(pj[:, :J24], gj[:, :J24], ~pred.observed[idx])
+        if (~pred.observed[idx]).any()
+        else float("nan"),
         "seconds_per_frame": pred.seconds_per_frame,
     }
     # for the trajectory plot: world roots and the root covariance rotated into the world
@@ -257,7 +259,9 @@ def predictions_from_tracks(data: dict, tracks: list[PersonTrack]) -> dict[int, 
         tr = decoded[tid].select(decoded[tid].frame_index < N)
         g = BodyGaussian.nan(N, dtype=torch.float64)
         fi = torch.as_tensor(tr.frame_index)
-        for a, b in zip((g.mean.betas, g.mean.theta, g.mean.r_CH, g.mean.q_CH), (tr.state.betas, tr.state.theta, tr.state.r_CH, tr.state.q_CH)):
+        for a, b in zip(
+            (g.mean.betas, g.mean.theta, g.mean.r_CH, g.mean.q_CH), (tr.state.betas, tr.state.theta, tr.state.r_CH, tr.state.q_CH)
+        ):
             a[fi] = b.double()
         g.logvar[fi] = torch.log(tr.var.double().clamp_min(1e-12))
         observed = np.zeros(N, bool)

@@ -33,9 +33,7 @@ class Intrinsics:
         if self.width <= 0 or self.height <= 0:
             out.append(f"width and height must be positive (got {self.width}x{self.height})")
         elif not (0 <= self.cx <= self.width and 0 <= self.cy <= self.height):
-            out.append(
-                f"principal point ({self.cx}, {self.cy}) lies outside the {self.width}x{self.height} image"
-            )
+            out.append(f"principal point ({self.cx}, {self.cy}) lies outside the {self.width}x{self.height} image")
         if self.distortion and len(self.distortion) not in (4, 5, 8):
             out.append(f"distortion needs 4, 5 or 8 coefficients, got {len(self.distortion)}")
         return out
@@ -83,9 +81,7 @@ def project_jacobian(p_C: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     return torch.stack([row0, row1], -2)
 
 
-def project_gaussian(
-    mean_C: torch.Tensor, cov_C: torch.Tensor, K: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+def project_gaussian(mean_C: torch.Tensor, cov_C: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Eq. 12: 2D Gaussians (mean (..., 2), cov (..., 2, 2)) of 3D Gaussians (..., 3), (..., 3, 3)."""
     J = project_jacobian(mean_C, K)
     return project(mean_C, K), J @ cov_C @ J.transpose(-1, -2)

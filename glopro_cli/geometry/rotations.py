@@ -60,6 +60,4 @@ def skew(v: torch.Tensor) -> torch.Tensor:
     """Cross-product matrix ``[v]×`` of (..., 3) vectors -> (..., 3, 3)."""
     x, y, z = v.unbind(-1)
     o = torch.zeros_like(x)
-    return torch.stack(
-        [torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2
-    )
+    return torch.stack([torch.stack([o, -z, y], -1), torch.stack([z, o, -x], -1), torch.stack([-y, x, o], -1)], -2)

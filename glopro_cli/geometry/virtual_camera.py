@@ -38,9 +38,7 @@ def virtual_camera_rotation(center_px: torch.Tensor, K: torch.Tensor) -> torch.T
 
 def virtual_intrinsics(focal: float, size: int, dtype=torch.float32) -> torch.Tensor:
     """K_V (3, 3) of the square virtual crop camera: fixed focal, principal point at the centre."""
-    return torch.tensor(
-        [[focal, 0.0, size / 2.0], [0.0, focal, size / 2.0], [0.0, 0.0, 1.0]], dtype=dtype
-    )
+    return torch.tensor([[focal, 0.0, size / 2.0], [0.0, focal, size / 2.0], [0.0, 0.0, 1.0]], dtype=dtype)
 
 
 def crop_homography(R_VC: torch.Tensor, K: torch.Tensor, K_V: torch.Tensor) -> torch.Tensor:

@@ -117,7 +117,9 @@ def gltf_of(anim: Animation, body: BodyModel, t0: float, name: str) -> gl.GLTF2:
             samplers.append(gl.AnimationSampler(input=times, output=blob.add(values.astype(np.float32), kind)))
             channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=j, path=path)))
     samplers.append(gl.AnimationSampler(input=times, output=blob.add(anim.betas.astype(np.float32).reshape(-1), "SCALAR")))
-    channels.append(gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=N_SMPL_JOINTS, path="weights")))
+    channels.append(
+        gl.AnimationChannel(sampler=len(samplers) - 1, target=gl.AnimationChannelTarget(node=N_SMPL_JOINTS, path="weights"))
+    )
     doc = gl.GLTF2(
         asset=gl.Asset(generator="glopro export gltf", version="2.0"),
         scene=0, scenes=[gl.Scene(nodes=[0, N_SMPL_JOINTS])], nodes=nodes, meshes=[mesh], skins=[skin],

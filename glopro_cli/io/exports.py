@@ -92,11 +92,16 @@ def export_ply(
     scale = vmax if vmax else float(np.percentile(np.concatenate([r[4] for r in results]), 99))
     for tid, k, observed, v, std in results:
         write_ply(
-            out_dir / f"track{tid:03d}_frame{k:06d}.ply", v, body.faces, colors_for(std, scale),
-            comments=[f"glopro track {tid} frame {k} ({frame} frame, metres, {'observed' if observed else 'motion only'})",
-                      f"vertex colour: positional std sqrt(tr(Sigma)/3), colormap turbo, 0 m .. {scale:.5f} m",
-                      f"std_min {std.min():.5f} std_max {std.max():.5f}"],
-        )  # fmt: skip
+            out_dir / f"track{tid:03d}_frame{k:06d}.ply",
+            v,
+            body.faces,
+            colors_for(std, scale),
+            comments=[
+                f"glopro track {tid} frame {k} ({frame} frame, metres, {'observed' if observed else 'motion only'})",
+                f"vertex colour: positional std sqrt(tr(Sigma)/3), colormap turbo, 0 m .. {scale:.5f} m",
+                f"std_min {std.min():.5f} std_max {std.max():.5f}",
+            ],
+        )
     write_legend(out_dir / "legend.png", scale)
     return len(results)
 

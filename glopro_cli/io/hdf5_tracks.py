@@ -114,8 +114,11 @@ class TracksWriter:
             err = self.raw.error
             self.close()
             self.tmp.unlink(missing_ok=True)
-            raise GloProError(f"cannot write the output: {err.strerror or err}; the incomplete "
-                              f"{self.tmp.name} was removed and {self.path.name} not written", self.tmp.parent)  # fmt: skip
+            raise GloProError(
+                f"cannot write the output: {err.strerror or err}; the incomplete "
+                f"{self.tmp.name} was removed and {self.path.name} not written",
+                self.tmp.parent,
+            )
 
     def _create(self, meta: dict) -> None:
         a = self.f.attrs
@@ -243,8 +246,9 @@ def read_tracks(path: str | Path, allow_partial: bool = False) -> dict:
             if version != FORMAT_VERSION:
                 raise GloProError(f"format_version {version}: this glopro reads version {FORMAT_VERSION}", path)
             if not allow_partial and not bool(f.attrs.get("complete", False)):
-                raise GloProError("incomplete tracks file (complete = False, an interrupted run): "
-                                  "finish it with glopro track --resume", path)  # fmt: skip
+                raise GloProError(
+                    "incomplete tracks file (complete = False, an interrupted run): finish it with glopro track --resume", path
+                )
             out = {"attrs": {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}}
             out["frames"] = {k: _need(f, f"frames/{k}", path)[()] for k in ("timestamp", "T_WC", "pose_valid")}
             tracks = {}

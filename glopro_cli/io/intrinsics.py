@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GloProError
-from .files import read_text
 from ..geometry.camera import Intrinsics
 from .atomic import atomic_path
+from .files import read_text
 
 
 def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None) -> Intrinsics:
@@ -42,11 +42,24 @@ def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None)
         dist = obj.get("distortion") or []
         if not isinstance(dist, list) or not all(isinstance(d, (int, float)) and math.isfinite(d) for d in dist):
             raise GloProError("'distortion' must be a list of numbers [k1, k2, p1, p2, k3]", path)
-        K = Intrinsics(float(vals["fx"]), float(vals["fy"]), float(vals["cx"]), float(vals["cy"]),
-                       int(vals["width"]), int(vals["height"]), tuple(float(d) for d in dist))  # fmt: skip
+        K = Intrinsics(
+            float(vals["fx"]),
+            float(vals["fy"]),
+            float(vals["cx"]),
+            float(vals["cy"]),
+            int(vals["width"]),
+            int(vals["height"]),
+            tuple(float(d) for d in dist),
+        )
     else:
         try:
-            M = np.array([[float(x) for x in line.replace(",", " ").split()] for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")])
+            M = np.array(
+                [
+                    [float(x) for x in line.replace(",", " ").split()]
+                    for line in text.splitlines()
+                    if line.strip() and not line.lstrip().startswith("#")
+                ]
+            )
         except ValueError:
             raise GloProError("expected a 3x3 matrix of numbers or a JSON object", path) from None
         if M.shape != (3, 3) or not np.isfinite(M).all():
@@ -60,9 +73,7 @@ def read_intrinsics(path: str | Path, image_size: tuple[int, int] | None = None)
     if problems:
         raise GloProError(problems[0], path)
     if image_size is not None and (K.width, K.height) != tuple(image_size):
-        raise GloProError(
-            f"intrinsics are for {K.width}x{K.height} but the video is {image_size[0]}x{image_size[1]}", path
-        )
+        raise GloProError(f"intrinsics are for {K.width}x{K.height} but the video is {image_size[0]}x{image_size[1]}", path)
     return K
 
 

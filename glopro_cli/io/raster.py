@@ -25,7 +25,6 @@ class Mesh:
     face_colors: np.ndarray  # (F,3) float
 
 
-
 def paint_meshes(
     img: np.ndarray,
     meshes: list[Mesh],
@@ -59,9 +58,7 @@ def paint_meshes(
     if not tris:
         return img
     uv, col, d = np.concatenate(tris), np.concatenate(cols), np.concatenate(depth)
-    inside = (uv[..., 0].max(1) >= 0) & (uv[..., 0].min(1) < K.width) & (uv[..., 1].max(1) >= 0) & (
-        uv[..., 1].min(1) < K.height
-    )
+    inside = (uv[..., 0].max(1) >= 0) & (uv[..., 0].min(1) < K.width) & (uv[..., 1].max(1) >= 0) & (uv[..., 1].min(1) < K.height)
     uv, col, d = uv[inside], col[inside], d[inside]
     order = np.argsort(-d, kind="stable")
     pts = np.round(uv[order] * (1 << SUBPIX)).astype(np.int32)

@@ -15,23 +15,31 @@ Keys: ``sequence``, ``genders`` (list of 'm'/'f'; 'n' = neutral, synthetic data)
 from __future__ import annotations
 
 import pickle
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
 from ..body.restricted_pickle import load_restricted
-from ..keypoints import OPENPOSE18_FROM_45
 from ..errors import GloProError
-from .files import read_bytes
+from ..keypoints import OPENPOSE18_FROM_45
 from .atomic import atomic_path
+from .files import read_bytes
 
 REQUIRED_KEYS = (
-    "sequence", "genders", "betas", "poses", "trans", "cam_poses", "cam_intrinsics", "poses2d",
-    "jointPositions", "campose_valid", "img_frame_ids",
-)  # fmt: skip
-
+    "sequence",
+    "genders",
+    "betas",
+    "poses",
+    "trans",
+    "cam_poses",
+    "cam_intrinsics",
+    "poses2d",
+    "jointPositions",
+    "campose_valid",
+    "img_frame_ids",
+)
 
 
 def openpose18_from_joints45(j45: np.ndarray) -> np.ndarray:

@@ -57,10 +57,16 @@ class TrackRows:
         """The rows ``rows`` (indices or a mask)."""
         pick = lambda a: None if a is None else a[rows]  # noqa: E731
         return TrackRows(
-            self.frame_index[rows], self.observed[rows], self.bbox[rows], self.keypoints2d[rows],
-            self.state.map(lambda a: a[torch.as_tensor(rows)]), self.var[torch.as_tensor(rows)], pick(self.T_WC),
-            None if self.world is None else {k: v[rows] for k, v in self.world.items()}, pick(self.transl_C),
-        )  # fmt: skip
+            self.frame_index[rows],
+            self.observed[rows],
+            self.bbox[rows],
+            self.keypoints2d[rows],
+            self.state.map(lambda a: a[torch.as_tensor(rows)]),
+            self.var[torch.as_tensor(rows)],
+            pick(self.T_WC),
+            None if self.world is None else {k: v[rows] for k, v in self.world.items()},
+            pick(self.transl_C),
+        )
 
 
 def encode(body: BodyModel, rows: TrackRows, timestamps: np.ndarray) -> dict[str, np.ndarray]:
@@ -94,14 +100,16 @@ def encode(body: BodyModel, rows: TrackRows, timestamps: np.ndarray) -> dict[str
     for name, (mean_key, var_key) in CAMERA.items():
         out[mean_key] = getattr(m, name).numpy()
         out[var_key] = parts[name].numpy()
-    out.update({
-        "camera/transl": (m.r_CH - J0).numpy(),
-        "frame_index": np.asarray(rows.frame_index, np.int64),
-        "timestamp": timestamps[np.asarray(rows.frame_index)],
-        "observed": np.asarray(rows.observed, bool),
-        "bbox": np.asarray(rows.bbox, np.float32),
-        "keypoints2d": np.asarray(rows.keypoints2d, np.float32),
-    })  # fmt: skip
+    out.update(
+        {
+            "camera/transl": (m.r_CH - J0).numpy(),
+            "frame_index": np.asarray(rows.frame_index, np.int64),
+            "timestamp": timestamps[np.asarray(rows.frame_index)],
+            "observed": np.asarray(rows.observed, bool),
+            "bbox": np.asarray(rows.bbox, np.float32),
+            "keypoints2d": np.asarray(rows.keypoints2d, np.float32),
+        }
+    )
     assert set(out) == set(TRACK_FIELDS), set(out) ^ set(TRACK_FIELDS)
     return out
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GloProError
-from .files import read_text
 from .atomic import atomic_path
+from .files import read_text
 
 UNIT_TOL = 1e-3
 
@@ -111,7 +111,8 @@ def timestamp_unit(traj: Trajectory, video_duration: float, path: str | Path) ->
     if not fits:
         raise GloProError(
             f"timestamps are {step:.6g} apart (median): not seconds, nanoseconds or microseconds "
-            f"for a {video_duration:.3g} s video (expected a pose every {MIN_POSE_STEP:g} .. {MAX_POSE_STEP:g} s)", path
+            f"for a {video_duration:.3g} s video (expected a pose every {MIN_POSE_STEP:g} .. {MAX_POSE_STEP:g} s)",
+            path,
         )
     name, div = min(fits, key=lambda f: abs(math.log10(max(span / f[1], 1e-9) / max(video_duration, 1e-9))))
     return name, 1.0 / div

@@ -73,8 +73,9 @@ class ResNet(nn.Module):
                 stride = 2 if (j == 0 and i > 0) else 1
                 down = None
                 if j == 0 and (stride != 1 or c_in != c * block.expansion):
-                    down = nn.Sequential(nn.Conv2d(c_in, c * block.expansion, 1, stride, bias=False),
-                                         nn.BatchNorm2d(c * block.expansion))  # fmt: skip
+                    down = nn.Sequential(
+                        nn.Conv2d(c_in, c * block.expansion, 1, stride, bias=False), nn.BatchNorm2d(c * block.expansion)
+                    )
                 layers.append(block(c_in, c, stride, down))
                 c_in = c * block.expansion
             setattr(self, f"layer{i + 1}", nn.Sequential(*layers))

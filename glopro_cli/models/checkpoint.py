@@ -48,7 +48,6 @@ def save_checkpoint(
         torch.save(blob, tmp)
 
 
-
 def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]:
     from ..paths import sha256_of
 
@@ -67,7 +66,9 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
         if shared:
             src = path.parent / shared["file"]
             if not src.is_file() or sha256_of(src) != shared["sha256"]:
-                raise ValueError(f"needs {shared['file']} (sha256 {shared['sha256'][:12]}…) beside it for its motion model and fusion")
+                raise ValueError(
+                    f"needs {shared['file']} (sha256 {shared['sha256'][:12]}…) beside it for its motion model and fusion"
+                )
             other = torch.load(src, map_location=map_location, weights_only=True)["state_dict"]
             sd.update({k: v.float() if v.is_floating_point() else v for k, v in other.items() if k.startswith(SHARED_PARTS)})
         model.load_state_dict(sd)
@@ -76,7 +77,9 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
     except pickle.UnpicklingError:
         # torch's message for a disallowed global spans lines and advises weights_only=False:
         # never do that with a file from elsewhere
-        raise GloProError("not a GloPro checkpoint: it holds Python objects other than tensors, which are not loaded", path) from None
+        raise GloProError(
+            "not a GloPro checkpoint: it holds Python objects other than tensors, which are not loaded", path
+        ) from None
     except Exception as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
         raise GloProError(f"not a loadable GloPro checkpoint ({type(e).__name__}: {first})", path) from None

@@ -61,7 +61,7 @@ class FilterState:
     misses: torch.Tensor
 
     @staticmethod
-    def empty(batch: int, M: int, like: BodyGaussian | None = None) -> "FilterState":
+    def empty(batch: int, M: int, like: BodyGaussian | None = None) -> FilterState:
         """B persons nobody has seen yet."""
         from ..body.state import ERR_DIM, BodyState
 
@@ -78,14 +78,14 @@ class FilterState:
     def batch(self) -> int:
         return int(self.misses.shape[0])
 
-    def rows(self, idx) -> "FilterState":
+    def rows(self, idx) -> FilterState:
         """The persons ``idx`` (an index list, slice or mask)."""
         return FilterState(
             [g.map(lambda a: a[idx]) for g in self.history], self.T_hist[idx], self.has_history[idx], self.misses[idx]
         )
 
     @staticmethod
-    def cat(states: list["FilterState"]) -> "FilterState":
+    def cat(states: list[FilterState]) -> FilterState:
         M = len(states[0].history)
         return FilterState(
             [BodyGaussian.cat([s.history[j] for s in states]) for j in range(M)],
@@ -104,7 +104,7 @@ class FilterState:
         }
 
     @staticmethod
-    def from_state_dict(d: dict) -> "FilterState":
+    def from_state_dict(d: dict) -> FilterState:
         return FilterState([_gaussian_from(h) for h in d["history"]], d["T_hist"], d["has_history"], d["misses"])
 
 
@@ -177,8 +177,11 @@ def step(
     pushed = state.history[1:] + [post]
     T_pushed = torch.cat([state.T_hist[:, 1:], T_k[:, None]], 1)
     history = [BodyGaussian.where(restart, post, BodyGaussian.where(keep, pushed[j], state.history[j])) for j in range(M)]
-    T_hist = torch.where(restart[:, None, None, None], T_k[:, None].expand(B, M, 4, 4),
-                         torch.where(keep[:, None, None, None], T_pushed, state.T_hist))  # fmt: skip
+    T_hist = torch.where(
+        restart[:, None, None, None],
+        T_k[:, None].expand(B, M, 4, 4),
+        torch.where(keep[:, None, None, None], T_pushed, state.T_hist),
+    )
     new = FilterState(
         history=history,
         T_hist=T_hist,

@@ -21,28 +21,28 @@ class BodyGaussian:
     def var(self) -> torch.Tensor:
         return self.logvar.exp()
 
-    def map(self, fn) -> "BodyGaussian":
+    def map(self, fn) -> BodyGaussian:
         return BodyGaussian(self.mean.map(fn), fn(self.logvar))
 
-    def detach(self) -> "BodyGaussian":
+    def detach(self) -> BodyGaussian:
         return self.map(lambda a: a.detach())
 
     @staticmethod
-    def cat(items: list["BodyGaussian"]) -> "BodyGaussian":
+    def cat(items: list[BodyGaussian]) -> BodyGaussian:
         return BodyGaussian(BodyState.cat([g.mean for g in items]), torch.cat([g.logvar for g in items]))
 
     @staticmethod
-    def where(mask: torch.Tensor, a: "BodyGaussian", b: "BodyGaussian") -> "BodyGaussian":
+    def where(mask: torch.Tensor, a: BodyGaussian, b: BodyGaussian) -> BodyGaussian:
         """Row-wise ``a`` where ``mask`` (B,) else ``b``."""
         return BodyGaussian(BodyState.where(mask, a.mean, b.mean), torch.where(mask[:, None], a.logvar, b.logvar))
 
     @staticmethod
-    def nan(batch: int, dtype=torch.float32) -> "BodyGaussian":
+    def nan(batch: int, dtype=torch.float32) -> BodyGaussian:
         """Rows that hold no estimate (NaN everywhere)."""
         g = BodyGaussian(BodyState.neutral(batch, dtype=dtype), torch.zeros(batch, ERR_DIM, dtype=dtype))
         return g.map(lambda a: torch.full_like(a, float("nan")))
 
-    def transformed(self, T_AB: torch.Tensor) -> "BodyGaussian":
+    def transformed(self, T_AB: torch.Tensor) -> BodyGaussian:
         """The same body with its root pose moved from frame B to frame A (T_AB (B,4,4)).
 
         ``r_A = R r_B + t``, ``q_A = q(R) ⊗ q_B``. The root errors rotate with R (the Jacobian

@@ -35,7 +35,7 @@ class GloProConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "GloProConfig":
+    def from_dict(cls, d: dict) -> GloProConfig:
         from ..config import build
 
         return build(cls, d, prefix="model.")

@@ -56,18 +56,22 @@ class ImageInput:
     R_VC: torch.Tensor
     image: torch.Tensor | None = None
 
-    def to(self, device) -> "ImageInput":
-        return ImageInput(*(None if t is None else t.to(device) for t in (
-            self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)))  # fmt: skip
+    def to(self, device) -> ImageInput:
+        return ImageInput(
+            *(
+                None if t is None else t.to(device)
+                for t in (self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)
+            )
+        )
 
     def _fields(self) -> tuple:
         return (self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)
 
-    def rows(self, idx) -> "ImageInput":
+    def rows(self, idx) -> ImageInput:
         return ImageInput(*(None if t is None else t[idx] for t in self._fields()))
 
     @staticmethod
-    def cat(items: list["ImageInput"]) -> "ImageInput":
+    def cat(items: list[ImageInput]) -> ImageInput:
         """Batches joined along the first axis (all with images or all without)."""
         cols = list(zip(*(x._fields() for x in items)))
         return ImageInput(*(None if c[0] is None else torch.cat(c) for c in cols))

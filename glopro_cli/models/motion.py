@@ -59,10 +59,16 @@ class MotionModel(nn.Module):
     def _features(self, g: BodyGaussian) -> torch.Tensor:
         m = g.mean
         B = m.betas.shape[0]
-        return torch.cat([
-            m.betas, rotmat_to_rot6d(quat_to_rotmat(m.theta)).reshape(B, -1), m.r_CH,
-            rotmat_to_rot6d(quat_to_rotmat(m.q_CH)), g.logvar.clamp_min(_MIN_INPUT_LOGVAR),
-        ], -1)  # fmt: skip
+        return torch.cat(
+            [
+                m.betas,
+                rotmat_to_rot6d(quat_to_rotmat(m.theta)).reshape(B, -1),
+                m.r_CH,
+                rotmat_to_rot6d(quat_to_rotmat(m.q_CH)),
+                g.logvar.clamp_min(_MIN_INPUT_LOGVAR),
+            ],
+            -1,
+        )
 
     def forward(self, history: list[BodyGaussian], T_WC_hist: torch.Tensor, T_WC_k: torch.Tensor) -> BodyGaussian:
         """history: up to M posteriors, oldest first, each in its camera frame C_j (batch B);
@@ -105,5 +111,3 @@ class MotionModel(nn.Module):
         if self.cfg.deterministic:
             g = BodyGaussian(g.mean, torch.zeros_like(g.logvar))
         return g
-
-

@@ -31,9 +31,13 @@ def draw_intrinsics(rng: np.random.Generator, resolution: tuple[int, int] | None
         f0, f1 = f0 * w / pw, f1 * w / pw
     f = rng.uniform(f0, f1)
     return Intrinsics(
-        fx=f, fy=f * rng.uniform(0.998, 1.002), cx=w / 2 + rng.normal(0, w * 0.005),
-        cy=h / 2 + rng.normal(0, h * 0.005), width=int(w), height=int(h),
-    )  # fmt: skip
+        fx=f,
+        fy=f * rng.uniform(0.998, 1.002),
+        cx=w / 2 + rng.normal(0, w * 0.005),
+        cy=h / 2 + rng.normal(0, h * 0.005),
+        width=int(w),
+        height=int(h),
+    )
 
 
 def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -65,9 +69,13 @@ def _jitter(T_WC: np.ndarray, rng: np.random.Generator, trans_m: float, rot_deg:
     from scipy.spatial.transform import Rotation
 
     n = T_WC.shape[0]
-    rv = np.concatenate(
-        [_smooth_noise(rng, n, 3, np.deg2rad(rot_deg), 1.5), _smooth_noise(rng, n, 3, np.deg2rad(rot_deg) * 0.3, 6.0)]
-    ).reshape(2, n, 3).sum(0)
+    rv = (
+        np.concatenate(
+            [_smooth_noise(rng, n, 3, np.deg2rad(rot_deg), 1.5), _smooth_noise(rng, n, 3, np.deg2rad(rot_deg) * 0.3, 6.0)]
+        )
+        .reshape(2, n, 3)
+        .sum(0)
+    )
     dt = _smooth_noise(rng, n, 3, trans_m, 1.0)
     out = T_WC.copy()
     out[:, :3, :3] = T_WC[:, :3, :3] @ Rotation.from_rotvec(rv).as_matrix()
@@ -75,9 +83,7 @@ def _jitter(T_WC: np.ndarray, rng: np.random.Generator, trans_m: float, rot_deg:
     return out
 
 
-def camera_trajectory(
-    kind: str, people: list[PersonMotion], rng: np.random.Generator, follow: int = 0
-) -> np.ndarray:
+def camera_trajectory(kind: str, people: list[PersonMotion], rng: np.random.Generator, follow: int = 0) -> np.ndarray:
     """Per-frame T_WC (T,4,4) for a rig of ``kind`` around the people's motion."""
     n = people[0].n_frames
     centre = np.mean([p.r_WH.mean(0) for p in people], axis=0)

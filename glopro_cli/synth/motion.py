@@ -271,15 +271,13 @@ def generate_people(
     person is re-drawn (up to 30 times) while it comes closer than ``min_distance`` to another."""
     people: list[PersonMotion] = []
     homes = []
-    for i in range(n_people):
+    for _person in range(n_people):
         for _attempt in range(30):
             home = rng.uniform(-3.0, 3.0, 2) + np.array([0.0, 0.0])
             if any(np.linalg.norm(home - h) < 2.5 for h in homes):
                 continue
             p = generate_person(model, n_frames, rng, home, home_radius=1.8)
-            if all(
-                np.min(np.linalg.norm((p.r_WH - q.r_WH)[:, [0, 2]], axis=1)) >= min_distance for q in people
-            ):
+            if all(np.min(np.linalg.norm((p.r_WH - q.r_WH)[:, [0, 2]], axis=1)) >= min_distance for q in people):
                 break
         else:
             raise RuntimeError("could not place people without collisions")

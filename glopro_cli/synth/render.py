@@ -10,22 +10,42 @@ import numpy as np
 from ..geometry.camera import Intrinsics
 from ..io.raster import NEAR, SUBPIX, Mesh, paint_meshes
 
-
 # body parts by the SMPL joint that dominates a vertex's skinning
 _PART_OF_JOINT = {
-    0: "trousers", 1: "trousers", 2: "trousers", 4: "trousers", 5: "trousers", 7: "shoes",
-    8: "shoes", 10: "shoes", 11: "shoes", 3: "shirt", 6: "shirt", 9: "shirt", 13: "shirt",
-    14: "shirt", 16: "shirt", 17: "shirt", 18: "sleeve", 19: "sleeve", 12: "skin", 15: "skin",
-    20: "skin", 21: "skin", 22: "skin", 23: "skin",
-}  # fmt: skip
+    0: "trousers",
+    1: "trousers",
+    2: "trousers",
+    4: "trousers",
+    5: "trousers",
+    7: "shoes",
+    8: "shoes",
+    10: "shoes",
+    11: "shoes",
+    3: "shirt",
+    6: "shirt",
+    9: "shirt",
+    13: "shirt",
+    14: "shirt",
+    16: "shirt",
+    17: "shirt",
+    18: "sleeve",
+    19: "sleeve",
+    12: "skin",
+    15: "skin",
+    20: "skin",
+    21: "skin",
+    22: "skin",
+    23: "skin",
+}
 
 SKIN_TONES = np.array([[224, 189, 160], [198, 146, 110], [160, 110, 80], [110, 72, 50], [241, 210, 185]])
 HAIR = np.array([[30, 25, 20], [70, 45, 25], [140, 100, 60], [200, 170, 110], [90, 90, 90]])
 
 
-def person_face_colors(weights: np.ndarray, v_template: np.ndarray, faces: np.ndarray, head_joint_y: float,
-                       rng: np.random.Generator) -> np.ndarray:
-    """Per-face RGB of a dressed person: skin, hair, shirt (+ sleeves), trousers, shoes."""  # fmt: skip
+def person_face_colors(
+    weights: np.ndarray, v_template: np.ndarray, faces: np.ndarray, head_joint_y: float, rng: np.random.Generator
+) -> np.ndarray:
+    """Per-face RGB of a dressed person: skin, hair, shirt (+ sleeves), trousers, shoes."""
     part = np.array([_PART_OF_JOINT[int(j)] for j in weights.argmax(1)])
     shirt = rng.uniform(20, 235, 3)
     long_sleeves = rng.uniform() < 0.5
@@ -85,9 +105,14 @@ class Background:
         i, j = self.tiles_ij[:, 0], self.tiles_ij[:, 1]
         t = self.tile
         corners = np.stack(
-            [np.stack([i * t, 0 * i, j * t], 1), np.stack([(i + 1) * t, 0 * i, j * t], 1),
-             np.stack([(i + 1) * t, 0 * i, (j + 1) * t], 1), np.stack([i * t, 0 * i, (j + 1) * t], 1)], 1
-        )  # fmt: skip
+            [
+                np.stack([i * t, 0 * i, j * t], 1),
+                np.stack([(i + 1) * t, 0 * i, j * t], 1),
+                np.stack([(i + 1) * t, 0 * i, (j + 1) * t], 1),
+                np.stack([i * t, 0 * i, (j + 1) * t], 1),
+            ],
+            1,
+        )
         colors = self.ground[(i + j) % 2] * self.tile_shade[:, None]
         return corners.astype(float), colors
 

@@ -4,9 +4,9 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Callable
 
 import cv2
 import numpy as np
@@ -16,8 +16,8 @@ from ..body.lbs import skin
 from ..body.model import BodyModel
 from ..errors import GloProError
 from ..io.atomic import atomic_path
-from ..io.outputs import verify_video
 from ..io.intrinsics import write_intrinsics
+from ..io.outputs import verify_video
 from ..io.threedpw import Sequence3DPW, openpose18_from_joints45, write_3dpw
 from ..io.tum import write_tum
 from .cameras import CAMERA_KINDS, camera_trajectory, draw_intrinsics

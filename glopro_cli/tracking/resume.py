@@ -13,8 +13,14 @@ from ..io.fingerprints import differences
 _NOT_RESUMED = ("resume", "overwrite", "weights", "body_model", "detections")
 
 
-_ROLE_NAMES = {"video": "the video", "poses": "the poses file", "intrinsics": "the intrinsics file",
-               "detections": "the detections JSON", "weights": "the weights", "body_model": "the body model"}
+_ROLE_NAMES = {
+    "video": "the video",
+    "poses": "the poses file",
+    "intrinsics": "the intrinsics file",
+    "detections": "the detections JSON",
+    "weights": "the weights",
+    "body_model": "the body model",
+}
 
 
 def _resumable_config(config: dict) -> dict:
@@ -32,8 +38,11 @@ def check_resumable(attrs, inputs: dict, config: dict, partial: Path) -> None:
     if diff:
         what = diff[0] if len(diff) == 1 else ", ".join(diff[:-1]) + " and " + diff[-1]
         one = len(diff) == 1
-        raise GloProError(f"cannot resume: {what} differ{'s' if one else ''} from the one{'' if one else 's'} "
-                          f"this partial file was made from: {hint}", partial)  # fmt: skip
+        raise GloProError(
+            f"cannot resume: {what} differ{'s' if one else ''} from the one{'' if one else 's'} "
+            f"this partial file was made from: {hint}",
+            partial,
+        )
     old, new = _flat(_resumable_config(json.loads(attrs["config"]))), _flat(_resumable_config(config))
     keys = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
     if keys:

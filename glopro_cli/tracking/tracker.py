@@ -21,14 +21,14 @@ from scipy.optimize import linear_sum_assignment
 from ..body.lbs import joints45, pose_chain
 from ..body.model import BodyModel
 from ..body.state import ErrSlices
+from ..detect.nms import iou as box_iou
 from ..geometry.camera import Intrinsics, project
-from ..models.gaussian import BodyGaussian
+from ..keypoints import JOINT_IDS, LANDMARK_IDS
 from ..models.filter import FilterConfig, FilterState, motion_prior
 from ..models.filter import step as filter_step
+from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.inputs import lift_input
-from ..keypoints import JOINT_IDS, LANDMARK_IDS
-from ..detect.nms import iou as box_iou
 
 # torch intra-op threads while tracking: the per-frame ops are small and a second thread mostly
 # waits (measured: 28 vs 4 frames/s on 2 busy cores); the other core decodes and detects. The
@@ -51,6 +51,7 @@ def tracking_numerics():
     finally:
         torch.set_num_threads(threads)
         torch.set_flush_denormal(flushing)
+
 
 # OKS falloff per landmark (COCO-like, as a fraction of the box scale)
 OKS_KAPPA = 0.08
@@ -171,7 +172,9 @@ class Tracker:
 
     # -- the step ------------------------------------------------------------------------------
     @torch.inference_mode()
-    def step(self, frame: int, detections: list, T_WC: np.ndarray | None, image: np.ndarray | None = None) -> list[tuple[int, FrameResult]]:
+    def step(
+        self, frame: int, detections: list, T_WC: np.ndarray | None, image: np.ndarray | None = None
+    ) -> list[tuple[int, FrameResult]]:
         """Advance to ``frame`` (``image``: the RGB frame, needed by the hmr image model);
         returns the (track id, result) rows that became final."""
         dets = [d for d in detections if d.score >= self.cfg.min_det_score]
@@ -227,7 +230,9 @@ class Tracker:
             B = len(born)
             empty = FilterState.empty(B, self.model.cfg.motion.history)
             g_I = xi_I.map(lambda a: a[born])
-            post, _, new = filter_step(self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter)
+            post, _, new = filter_step(
+                self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter
+            )
             for j, di in enumerate(born):
                 t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person)
                 self.next_key += 1
@@ -260,33 +265,64 @@ class Tracker:
         from ..models.filter import _gaussian_dict
 
         def row(r: FrameResult) -> dict:
-            return {"frame": r.frame, "observed": r.observed, "bbox": torch.as_tensor(r.bbox),
-                    "keypoints2d": torch.as_tensor(r.keypoints2d), "posterior": _gaussian_dict(r.posterior),
-                    "T_WC": torch.as_tensor(r.T_WC)}  # fmt: skip
+            return {
+                "frame": r.frame,
+                "observed": r.observed,
+                "bbox": torch.as_tensor(r.bbox),
+                "keypoints2d": torch.as_tensor(r.keypoints2d),
+                "posterior": _gaussian_dict(r.posterior),
+                "T_WC": torch.as_tensor(r.T_WC),
+            }
 
         return {
-            "next_key": self.next_key, "next_id": self.next_id, "dropped_nonfinite": self.dropped_nonfinite,
-            "last_T": self.last_T, "origin": None if self.origin is None else torch.as_tensor(self.origin),
-            "tracks": [{"key": t.key, "id": t.id, "hits": t.hits, "confirmed": t.confirmed, "person": t.person,
-                        "filter": t.filt.state_dict(), "pending": [row(r) for r in t.pending]} for t in self.tracks],
-        }  # fmt: skip
+            "next_key": self.next_key,
+            "next_id": self.next_id,
+            "dropped_nonfinite": self.dropped_nonfinite,
+            "last_T": self.last_T,
+            "origin": None if self.origin is None else torch.as_tensor(self.origin),
+            "tracks": [
+                {
+                    "key": t.key,
+                    "id": t.id,
+                    "hits": t.hits,
+                    "confirmed": t.confirmed,
+                    "person": t.person,
+                    "filter": t.filt.state_dict(),
+                    "pending": [row(r) for r in t.pending],
+                }
+                for t in self.tracks
+            ],
+        }
 
     def load_state_dict(self, sd: dict) -> None:
         from ..models.filter import _gaussian_from
 
         def row(d: dict) -> FrameResult:
-            return FrameResult(d["frame"], d["observed"], d["bbox"].numpy(), d["keypoints2d"].numpy(),
-                               _gaussian_from(d["posterior"]), d["T_WC"].numpy())  # fmt: skip
+            return FrameResult(
+                d["frame"],
+                d["observed"],
+                d["bbox"].numpy(),
+                d["keypoints2d"].numpy(),
+                _gaussian_from(d["posterior"]),
+                d["T_WC"].numpy(),
+            )
 
         self.next_key, self.next_id = sd["next_key"], sd["next_id"]
         self.dropped_nonfinite = sd["dropped_nonfinite"]
         self.last_T = sd["last_T"]
         self.origin = None if sd.get("origin") is None else sd["origin"].numpy().copy()
         self.tracks = [
-            Track(key=t["key"], filt=FilterState.from_state_dict(t["filter"]), id=t["id"], hits=t["hits"],
-                  confirmed=t["confirmed"], pending=[row(r) for r in t["pending"]], person=t.get("person"))
+            Track(
+                key=t["key"],
+                filt=FilterState.from_state_dict(t["filter"]),
+                id=t["id"],
+                hits=t["hits"],
+                confirmed=t["confirmed"],
+                pending=[row(r) for r in t["pending"]],
+                person=t.get("person"),
+            )
             for t in sd["tracks"]
-        ]  # fmt: skip
+        ]
 
     def flush_pending(self) -> None:
         """Drop rows of tracks that never got confirmed (end of video)."""

@@ -1,6 +1,6 @@
 """The training objective of paper Eq. 15:
 
-    L = L_NLL + λ_KL L_KL + λ_RP L_RP + λ_β ‖β‖²,   λ_KL = λ_RP = 1, λ_β = 0.001
+L = L_NLL + λ_KL L_KL + λ_RP L_RP + λ_β ‖β‖²,   λ_KL = λ_RP = 1, λ_β = 0.001
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from ..body.state import BodyState
 from ..geometry.camera import project_gaussian
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
 from ..models.gaussian import BodyGaussian
-
 
 
 @dataclass

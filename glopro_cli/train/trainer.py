@@ -7,29 +7,29 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import os
 import math
+import os
 import time
-import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
+import tomllib
 import torch
 
 from ..body.model import BodyModel, load_body_model
-from ..config import build, merge
 from ..body.state import ERR_DIM, BodyState, ErrSlices
+from ..config import build, merge
+from ..data.observations import Observations, load_observations
+from ..data.sequences import PersonTrack, load_tracks, sequence_files
 from ..errors import GloProError
-from ..models.gaussian import BodyGaussian
 from ..models.checkpoint import load_checkpoint, save_checkpoint
 from ..models.filter import FilterConfig, FilterState
 from ..models.filter import step as filter_step
+from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro, GloProConfig
-from ..data.sequences import PersonTrack, load_tracks, sequence_files
 from .losses import LossWeights, beta_prior, nll, reprojection_terms
-from ..data.observations import Observations, load_observations
 
 STAGES = ("image", "motion", "fusion", "end2end")
 
@@ -57,7 +57,7 @@ class TrainConfig:
     model: GloProConfig = field(default_factory=GloProConfig)
 
     @classmethod
-    def from_toml(cls, path: str | Path, overrides: dict | None = None) -> "TrainConfig":
+    def from_toml(cls, path: str | Path, overrides: dict | None = None) -> TrainConfig:
         """The file's tables over the defaults, ``overrides`` (nested, from ``--set``) on top."""
         path = Path(path)
         try:

@@ -1,12 +1,11 @@
 import numpy as np
 import pytest
 import torch
+from helpers import make_random_model_arrays, numpy_lbs, random_state
 
 from glopro_cli.body.lbs import joints45, pose_chain, skin
 from glopro_cli.body.model import default_model_path
 from glopro_cli.body.state import BodyState
-
-from helpers import make_random_model_arrays, numpy_lbs, random_state
 
 
 @pytest.fixture(params=["random", "open"])
@@ -35,8 +34,10 @@ def test_lbs_matches_an_independent_rodrigues_implementation(model_and_arrays):
     s = random_state(3, seed=11)
     posed = skin(model, s)
     for b in range(3):
-        p = s.map(lambda a: a[b : b + 1])
-        J0 = torch.as_tensor(arrays["J_regressor"][0] @ (arrays["v_template"] + arrays["shapedirs"][:, :, :10] @ p.betas[0].numpy()))
+        p = s.map(lambda a, b=b: a[b : b + 1])
+        J0 = torch.as_tensor(
+            arrays["J_regressor"][0] @ (arrays["v_template"] + arrays["shapedirs"][:, :, :10] @ p.betas[0].numpy())
+        )
         smpl = p.to_smpl(J0[None])
         verts, joints = numpy_lbs(
             arrays,

@@ -6,12 +6,11 @@ import types
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from helpers import make_random_model_arrays
 
 from glopro_cli.body.joints import SMPL_EXTRA_JOINT_VERTEX_IDS
 from glopro_cli.body.model import load_body_model
 from glopro_cli.errors import GloProError
-
-from helpers import make_random_model_arrays
 
 
 @pytest.fixture

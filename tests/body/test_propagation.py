@@ -1,5 +1,6 @@
 import pytest
 import torch
+from helpers import random_state
 
 from glopro_cli.body.lbs import joints45, pose_chain, skin
 from glopro_cli.body.propagation import (
@@ -10,8 +11,6 @@ from glopro_cli.body.propagation import (
     vertex_jacobian,
 )
 from glopro_cli.geometry.camera import project
-
-from helpers import random_state
 
 
 def _central_differences(fn, state, eps=1e-6):
@@ -75,11 +74,10 @@ def test_2d_propagation_is_the_projected_3d_gaussian(open_model):
 def test_quadratic_form_covariance_equals_the_jacobian_product(posedirs, tmp_path):
     """The fast covariance path (no 85-column Jacobian) gives exactly J diag(σ²) Jᵀ."""
     import numpy as np
+    from helpers import make_random_model_arrays
 
     from glopro_cli.body import propagation as P
     from glopro_cli.body.model import load_body_model
-
-    from helpers import make_random_model_arrays
 
     path = tmp_path / "m.npz"
     np.savez(path, **make_random_model_arrays(posedirs=posedirs))

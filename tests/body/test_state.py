@@ -1,11 +1,10 @@
 import numpy as np
 import torch
+from helpers import random_state
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from glopro_cli.body.state import ERR_DIM, MEAN_DIM, BodyState, ErrSlices, MeanSlices, split_err
-
-from helpers import random_state
 
 
 def test_layout_sizes_are_the_papers():

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import skimage.data
 
-from glopro_cli.keypoints import BLAZEPOSE33
 from glopro_cli.errors import GloProError
+from glopro_cli.keypoints import BLAZEPOSE33
 
 L = {name: i for i, name in enumerate(BLAZEPOSE33)}
 
@@ -64,8 +64,13 @@ def test_every_small_person_of_a_wide_shot_is_found_with_tiles(detector, open_mo
     assert len(dets) == 4
     for p in range(4):
         lo, hi = gt[p].min(0), gt[p].max(0)
-        hits = [d for d in dets if (d.bbox[:2] < lo + 10).all() and (d.bbox[2:] > hi - 10).all()
-                and (d.bbox[2:] - d.bbox[:2]).max() < 2 * (hi - lo).max()]  # fmt: skip
+        hits = [
+            d
+            for d in dets
+            if (d.bbox[:2] < lo + 10).all()
+            and (d.bbox[2:] > hi - 10).all()
+            and (d.bbox[2:] - d.bbox[:2]).max() < 2 * (hi - lo).max()
+        ]
         assert len(hits) == 1, f"person {p}"
         d = hits[0]
         _assert_sensible(d, img)

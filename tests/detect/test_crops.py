@@ -15,7 +15,9 @@ K = Intrinsics(fx=600.0, fy=605.0, cx=322.0, cy=238.0, width=640, height=480)
 def _detection(points_px: np.ndarray) -> Detection:
     lo, hi = points_px.min(0), points_px.max(0)
     kps = np.concatenate([points_px, np.ones((len(points_px), 1))], 1)
-    return Detection(np.concatenate([lo, hi]), 0.9, kps, np.ones(len(points_px)), np.tile(np.eye(2) * 4.0, (len(points_px), 1, 1)))
+    return Detection(
+        np.concatenate([lo, hi]), 0.9, kps, np.ones(len(points_px)), np.tile(np.eye(2) * 4.0, (len(points_px), 1, 1))
+    )
 
 
 def _person_points(rng, centre_C: np.ndarray) -> np.ndarray:
@@ -28,8 +30,12 @@ def test_a_3d_point_keeps_its_ray_through_the_virtual_camera(x, y, z, seed):
     rng = np.random.default_rng(seed)
     p_C = _person_points(rng, np.array([x, y, z]))
     uv = project(torch.as_tensor(p_C), K.K_torch(torch.float64)).numpy()
-    g = crop_geometry(K, np.concatenate([uv.min(0), uv.max(0)])[None], np.concatenate([uv, np.ones((33, 1))], 1)[None],
-                      np.tile(np.eye(2), (1, 33, 1, 1)))  # fmt: skip
+    g = crop_geometry(
+        K,
+        np.concatenate([uv.min(0), uv.max(0)])[None],
+        np.concatenate([uv, np.ones((33, 1))], 1)[None],
+        np.tile(np.eye(2), (1, 33, 1, 1)),
+    )
     # the same point seen by the virtual camera V (p_V = R_VC p_C) lands on the re-projected pixel
     p_V = p_C @ g.R_VC[0].T
     uv_V = project(torch.as_tensor(p_V), torch.as_tensor(g.K_V[0])).numpy()
@@ -87,8 +93,9 @@ def test_batched_geometry_matches_single_crops():
     rng = np.random.default_rng(5)
     dets = [_detection(rng.uniform([50, 40], [200, 300], (33, 2)) + off) for off in ([0, 0], [350, 100])]
     img = np.zeros((480, 640, 3), np.uint8)
-    g = crop_geometry(K, np.stack([d.bbox for d in dets]), np.stack([d.keypoints for d in dets]),
-                      np.stack([d.kp_cov for d in dets]))  # fmt: skip
+    g = crop_geometry(
+        K, np.stack([d.bbox for d in dets]), np.stack([d.keypoints for d in dets]), np.stack([d.kp_cov for d in dets])
+    )
     for i, d in enumerate(dets):
         c = make_crop(img, K, d)
         np.testing.assert_allclose(c.keypoints, g.keypoints[i])

@@ -5,10 +5,10 @@ import pytest
 
 from glopro_cli.detect.detection import Detection
 from glopro_cli.detect.json_io import default_kp_cov, read_detections, write_detections
-from glopro_cli.keypoints import BLAZEPOSE_FROM_OPENPOSE18
 from glopro_cli.detect.sources import BoxSource, DetectionsJsonSource, ThreeDPWSource
 from glopro_cli.errors import GloProError
 from glopro_cli.io.threedpw import Sequence3DPW
+from glopro_cli.keypoints import BLAZEPOSE_FROM_OPENPOSE18
 
 
 def _det(rng, x0=10.0) -> Detection:
@@ -41,8 +41,16 @@ def test_detections_json_round_trip(tmp_path):
 
 
 def test_box_only_persons_get_default_keypoints_and_covariances(tmp_path):
-    p = _write(tmp_path / "d.json", {"format": "glopro-detections", "version": 1, "width": 100, "height": 100,
-                                     "frames": [{"frame": 2, "persons": [{"bbox": [10, 20, 30, 70]}]}]})  # fmt: skip
+    p = _write(
+        tmp_path / "d.json",
+        {
+            "format": "glopro-detections",
+            "version": 1,
+            "width": 100,
+            "height": 100,
+            "frames": [{"frame": 2, "persons": [{"bbox": [10, 20, 30, 70]}]}],
+        },
+    )
     _, frames = read_detections(p)
     d = frames[2][0]
     assert d.score == 1.0 and (d.keypoints[:, 2] == 0).all() and (d.presence == 0).all()
@@ -52,8 +60,13 @@ def test_box_only_persons_get_default_keypoints_and_covariances(tmp_path):
 
 
 def _doc(person):
-    return {"format": "glopro-detections", "version": 1, "width": 100, "height": 100,
-            "frames": [{"frame": 0, "persons": []}, {"frame": 5, "persons": [person]}]}  # fmt: skip
+    return {
+        "format": "glopro-detections",
+        "version": 1,
+        "width": 100,
+        "height": 100,
+        "frames": [{"frame": 0, "persons": []}, {"frame": 5, "persons": [person]}],
+    }
 
 
 @pytest.mark.parametrize(
@@ -85,7 +98,10 @@ def test_bad_person_entries_are_errors_naming_file_and_frame(tmp_path, person, w
         ('{"format": "glopro-detections", "version": 9, "width": 1, "height": 1, "frames": []}', "version"),
         ('{"format": "glopro-detections", "version": 1, "width": 0, "height": 1, "frames": []}', "width"),
         ('{"format": "glopro-detections", "version": 1, "width": 1, "height": 1, "frames": {}}', "frames"),
-        ('{"format": "glopro-detections", "version": 1, "width": 1, "height": 1, "frames": [{"frame": 1}, {"frame": 1}]}', "twice"),
+        (
+            '{"format": "glopro-detections", "version": 1, "width": 1, "height": 1, "frames": [{"frame": 1}, {"frame": 1}]}',
+            "twice",
+        ),
     ],
 )
 def test_malformed_detection_files_are_one_line_errors(tmp_path, text, words):
@@ -113,10 +129,18 @@ def test_json_source_replays_frames_and_has_none_for_absent_ones(tmp_path):
 def _sequence(poses2d: np.ndarray) -> Sequence3DPW:
     P, N = poses2d.shape[:2]
     return Sequence3DPW(
-        name="s", genders=["n"] * P, betas=np.zeros((P, 10)), poses=np.zeros((P, N, 72)), trans=np.zeros((P, N, 3)),
-        cam_poses=np.tile(np.eye(4), (N, 1, 1)), K=np.eye(3), poses2d=poses2d, joint_positions=np.zeros((P, N, 24, 3)),
-        campose_valid=np.ones((P, N), bool), img_frame_ids=np.arange(N),
-    )  # fmt: skip
+        name="s",
+        genders=["n"] * P,
+        betas=np.zeros((P, 10)),
+        poses=np.zeros((P, N, 72)),
+        trans=np.zeros((P, N, 3)),
+        cam_poses=np.tile(np.eye(4), (N, 1, 1)),
+        K=np.eye(3),
+        poses2d=poses2d,
+        joint_positions=np.zeros((P, N, 24, 3)),
+        campose_valid=np.ones((P, N), bool),
+        img_frame_ids=np.arange(N),
+    )
 
 
 def test_3dpw_source_maps_openpose18_to_blazepose_and_skips_weak_persons():
@@ -145,8 +169,9 @@ def test_3dpw_source_maps_openpose18_to_blazepose_and_skips_weak_persons():
 
 
 def test_3dpw_source_on_the_demo_finds_both_people_in_a_shared_frame():
-    from glopro_cli.io.threedpw import read_3dpw
     from pathlib import Path
+
+    from glopro_cli.io.threedpw import read_3dpw
 
     seq = read_3dpw(Path(__file__).resolve().parents[2] / "examples/demo/sequenceFiles/test/demo_000.pkl")
     both = np.flatnonzero((seq.poses2d[:, :, 2] > 0).sum(-1).min(0) >= 3)

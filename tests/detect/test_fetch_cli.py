@@ -3,11 +3,11 @@ import json
 import cv2
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from glopro_cli.detect.fetch import MODELS, ensure_models, fetch_models, model_status
 from glopro_cli.detect.json_io import read_detections
 from glopro_cli.errors import GloProError
-from helpers import run_cli
 
 
 def test_fetched_models_have_the_pinned_sha256(model_dir):

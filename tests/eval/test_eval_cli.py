@@ -2,12 +2,11 @@ import json
 
 import numpy as np
 import pandas as pd
+from helpers import run_cli
+from tracking.test_track import _person_of_track, tracks_file  # noqa: F401  (fixture)
 
 from glopro_cli.io.hdf5_tracks import read_tracks
 from glopro_cli.io.threedpw import read_3dpw
-
-from helpers import run_cli
-from tracking.test_track import _person_of_track, tracks_file  # noqa: F401  (fixture)
 
 
 def test_eval_of_a_tracks_file_matches_a_g_mpjpe_recomputed_from_the_files(clip, tracks_file, tmp_path):  # noqa: F811

@@ -3,6 +3,7 @@
 
 import numpy as np
 import torch
+from helpers import GAP, run_cli
 
 from glopro_cli.body.model import load_body_model
 from glopro_cli.data.observations import TrackObservations
@@ -15,8 +16,6 @@ from glopro_cli.io.threedpw import read_3dpw
 from glopro_cli.models.checkpoint import load_checkpoint
 from glopro_cli.paths import weights_dir
 
-from helpers import GAP, run_cli
-
 
 def _observations_from_json(clip, seq):
     """Each GT person's observations, exactly as the tracker reads them from dets.json (the JSON
@@ -24,8 +23,12 @@ def _observations_from_json(clip, seq):
     _, frames = read_detections(clip / "dets.json")
     src = ThreeDPWSource(seq)
     P, N = seq.n_persons, seq.n_frames
-    obs = [TrackObservations(np.zeros((N, 33, 2)), np.tile(np.eye(2), (N, 33, 1, 1)), np.zeros((N, 33)),
-                             np.zeros((N, 4)), np.zeros(N, bool)) for _ in range(P)]  # fmt: skip
+    obs = [
+        TrackObservations(
+            np.zeros((N, 33, 2)), np.tile(np.eye(2), (N, 33, 1, 1)), np.zeros((N, 33)), np.zeros((N, 4)), np.zeros(N, bool)
+        )
+        for _ in range(P)
+    ]
     for k in range(N):
         truth = [d for d in src(k) if not (d.person == 0 and k in GAP)]  # as the fixture wrote them
         read = frames.get(k, [])
@@ -39,8 +42,18 @@ def _observations_from_json(clip, seq):
 
 def test_eval_and_track_give_the_same_posteriors_frame_by_frame(clip, tmp_path):
     out = tmp_path / "t.h5"
-    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                "--detections", clip / "dets.json", "-o", out)  # fmt: skip
+    r = run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+    )
     assert r.returncode == 0, r.stderr
     data = read_tracks(out)
     seq_path = clip / "sequenceFiles/test/synth_000.pkl"
@@ -60,18 +73,25 @@ def test_eval_and_track_give_the_same_posteriors_frame_by_frame(clip, tmp_path):
         np.testing.assert_allclose(pred_gt.g.mean.r_CH.numpy(), pred.g.mean.r_CH.numpy(), atol=1e-4)
         ok = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1)
         # the track of this person: the one whose observed boxes are this person's
-        tid = next(t for t, tr in data["tracks"].items()
-                   if np.allclose(tr["bbox"][tr["observed"]][0], obs[track.person].bbox[tr["frame_index"][tr["observed"]][0]], atol=1e-3))  # fmt: skip
+        tid = next(
+            t
+            for t, tr in data["tracks"].items()
+            if np.allclose(tr["bbox"][tr["observed"]][0], obs[track.person].bbox[tr["frame_index"][tr["observed"]][0]], atol=1e-3)
+        )
         tr = data["tracks"][tid]
         fi = tr["frame_index"]
         assert set(fi) == set(np.nonzero(ok)[0])  # the same frames have an estimate
         assert (tr["observed"] == pred.observed[fi]).all()
         m, var = pred.g.mean, pred.g.var
         pairs = {
-            "camera/root": m.r_CH, "camera/betas": m.betas, "camera/body_pose": m.theta,
-            "camera/global_orient": m.q_CH, "camera/betas_var": var[:, :10],
-            "camera/transl_var": var[:, 79:82], "camera/global_orient_var": var[:, 82:85],
-        }  # fmt: skip
+            "camera/root": m.r_CH,
+            "camera/betas": m.betas,
+            "camera/body_pose": m.theta,
+            "camera/global_orient": m.q_CH,
+            "camera/betas_var": var[:, :10],
+            "camera/transl_var": var[:, 79:82],
+            "camera/global_orient_var": var[:, 82:85],
+        }
         for key, ref in pairs.items():
             np.testing.assert_allclose(tr[key], ref.numpy()[fi], atol=1e-6, rtol=0, err_msg=key)
         assert (~tr["observed"]).sum() >= (len(GAP) if track.person == 0 else 0)

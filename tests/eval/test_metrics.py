@@ -93,9 +93,9 @@ def test_eval_uses_the_gendered_gt_model(tmp_path, clip):
     from pathlib import Path
 
     from glopro_cli.body.model import load_body_model
+    from glopro_cli.data.observations import build_observations
     from glopro_cli.eval.runner import evaluate_split
     from glopro_cli.paths import weights_dir
-    from glopro_cli.data.observations import build_observations
 
     root = tmp_path / "ds"
     (root / "sequenceFiles/test").mkdir(parents=True)

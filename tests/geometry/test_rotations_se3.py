@@ -16,9 +16,7 @@ from glopro_cli.geometry.rotations import (
 
 finite = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
 vec3 = arrays(np.float64, 3, elements=finite)
-quat = arrays(np.float64, 4, elements=st.floats(-1, 1, allow_nan=False)).filter(
-    lambda q: np.linalg.norm(q) > 0.1
-)
+quat = arrays(np.float64, 4, elements=st.floats(-1, 1, allow_nan=False)).filter(lambda q: np.linalg.norm(q) > 0.1)
 
 
 @given(q=quat, d=vec3)

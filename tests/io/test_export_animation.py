@@ -5,19 +5,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import rodrigues, run_cli
 
 from glopro_cli.body.joints import SMPL_JOINT_NAMES
 from glopro_cli.io.hdf5_tracks import read_tracks
-from helpers import rodrigues, run_cli
 
 
 @pytest.fixture(scope="module")
-def tracks_file(clip, tmp_path_factory):
-    out = tmp_path_factory.mktemp("anim") / "tracks.h5"
-    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                "--detections", clip / "dets.json", "-o", out)  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    return out
+def tracks_file(tracked):
+    return tracked[0]
 
 
 def _axis(axis: str, deg: np.ndarray) -> np.ndarray:
@@ -126,6 +122,15 @@ def _quat_rotmat(q: np.ndarray) -> np.ndarray:
                      2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1).reshape(*q.shape[:-1], 3, 3)  # fmt: skip
 
 
+def _accessor(g, i: int) -> np.ndarray:
+    """The values (count, width) of accessor ``i`` of a loaded .glb."""
+    a = g.accessors[i]
+    v = g.bufferViews[a.bufferView]
+    dt = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}[a.componentType]
+    w = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[a.type]
+    return np.frombuffer(g.binary_blob(), dt, a.count * w, v.byteOffset + (a.byteOffset or 0)).reshape(a.count, w)
+
+
 def test_gltf_has_one_skin_of_24_joints_and_one_keyframe_per_row(tracks_file, tmp_path, open_model):
     import pygltflib
     import trimesh
@@ -144,16 +149,7 @@ def test_gltf_has_one_skin_of_24_joints_and_one_keyframe_per_row(tracks_file, tm
         assert sum(len(m.vertices) for m in scene.geometry.values()) == open_model.n_vertices
 
         # glTF's own FK from the keyframes: the joint nodes land on the world joints
-        blob = g.binary_blob()
-
-        def read(i):
-            a = g.accessors[i]
-            v = g.bufferViews[a.bufferView]
-            dt = {5126: np.float32, 5123: np.uint16, 5125: np.uint32}[a.componentType]
-            w = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[a.type]
-            return np.frombuffer(blob, dt, a.count * w, v.byteOffset + (a.byteOffset or 0)).reshape(a.count, w)
-
-        trs = {(c.target.node, c.target.path): read(anim.samplers[c.sampler].output) for c in anim.channels}
+        trs = {(c.target.node, c.target.path): _accessor(g, anim.samplers[c.sampler].output) for c in anim.channels}
         parent = {k: j for j, n in enumerate(g.nodes) for k in (n.children or [])}
         G = np.zeros((T, 24, 4, 4))
         for j in range(24):  # parents come first in SMPL's order
@@ -163,7 +159,7 @@ def test_gltf_has_one_skin_of_24_joints_and_one_keyframe_per_row(tracks_file, tm
             G[:, j] = L if j not in parent else G[:, parent[j]] @ L
         # float32 keyframes of world coordinates near the origin: well under 1 mm
         assert np.linalg.norm(G[:, :, :3, 3] - tr["world/joints"][:, :24], axis=-1).max() < 1e-3
-        weights = read(anim.samplers[[c.target.path for c in anim.channels].index("weights")].output)
+        weights = _accessor(g, anim.samplers[[c.target.path for c in anim.channels].index("weights")].output)
         assert np.allclose(weights.reshape(T, -1), tr["camera/betas"], atol=1e-6)
 
 

@@ -2,18 +2,17 @@ import math
 
 import pytest
 import torch
+from helpers import random_state
 
 from glopro_cli.geometry import se3
+from glopro_cli.models.checkpoint import load_checkpoint, save_checkpoint
 from glopro_cli.models.fusion import kalman_fuse
 from glopro_cli.models.gaussian import BodyGaussian
-from glopro_cli.models.checkpoint import load_checkpoint, save_checkpoint
 from glopro_cli.models.glopro import GloPro, GloProConfig
 from glopro_cli.models.image import HMRImageModel, ImageInput, ImageModelConfig, LiftImageModel
 from glopro_cli.models.layers import raw_to_state, state_to_raw
 from glopro_cli.models.motion import MotionModel
 from glopro_cli.train.losses import gaussian_kl_2d, nll
-
-from helpers import random_state
 
 
 def _obs(B=4, image=False, seed=0):
@@ -23,7 +22,9 @@ def _obs(B=4, image=False, seed=0):
         kp_cov=torch.eye(2).expand(B, 33, 2, 2) * 1e-3,
         confidence=torch.rand(B, 33, generator=g),
         log_scale=torch.log(torch.rand(B, generator=g) * 0.5 + 0.2),
-        R_VC=se3.from_quat_trans(torch.nn.functional.normalize(torch.randn(B, 4, generator=g), dim=-1), torch.zeros(B, 3))[:, :3, :3],
+        R_VC=se3.from_quat_trans(torch.nn.functional.normalize(torch.randn(B, 4, generator=g), dim=-1), torch.zeros(B, 3))[
+            :, :3, :3
+        ],
         image=torch.rand(B, 3, 64, 64, generator=g) if image else None,
     )
 
@@ -74,8 +75,12 @@ def test_motion_model_moves_states_into_the_body_frame_and_back():
     """With a moving camera, a still person seen from it is predicted still in the world."""
     m = MotionModel()
     s_W = random_state(1, seed=3, dtype=torch.float32)
-    T_WC = [se3.from_quat_trans(torch.nn.functional.normalize(torch.tensor([[0.0, 0.05 * j, 0.0, 1.0]]), dim=-1),
-                                torch.tensor([[0.3 * j, 0.0, 0.0]])) for j in range(5)]  # fmt: skip
+    T_WC = [
+        se3.from_quat_trans(
+            torch.nn.functional.normalize(torch.tensor([[0.0, 0.05 * j, 0.0, 1.0]]), dim=-1), torch.tensor([[0.3 * j, 0.0, 0.0]])
+        )
+        for j in range(5)
+    ]
     hist = [BodyGaussian(s_W, torch.full((1, 85), -6.0)).transformed(se3.inverse(T)) for T in T_WC[:4]]
     g = m(hist, torch.stack(T_WC[:4], 1), T_WC[4])
     g_W = g.transformed(T_WC[4])
@@ -86,8 +91,10 @@ def test_kalman_fusion_of_1d_gaussians_matches_the_closed_form():
     s = random_state(1, seed=4, dtype=torch.float64)
     mI, mM = s, s.boxplus(torch.full((1, 85), 0.1, dtype=torch.float64))
     vI, vM = 0.04, 0.01
-    post, K, _ = kalman_fuse(BodyGaussian(mI, torch.full((1, 85), math.log(vI), dtype=torch.float64)),
-                             BodyGaussian(mM, torch.full((1, 85), math.log(vM), dtype=torch.float64)))  # fmt: skip
+    post, K, _ = kalman_fuse(
+        BodyGaussian(mI, torch.full((1, 85), math.log(vI), dtype=torch.float64)),
+        BodyGaussian(mM, torch.full((1, 85), math.log(vM), dtype=torch.float64)),
+    )
     # 1-D: μ = (μ_I/σ_I² + μ_M/σ_M²) / (1/σ_I² + 1/σ_M²), σ² = 1 / (1/σ_I² + 1/σ_M²)
     mu = (0.0 / vI + 0.1 / vM) / (1 / vI + 1 / vM)
     assert torch.allclose(post.mean.betas - s.betas, torch.full((1, 10), mu, dtype=torch.float64))

@@ -4,6 +4,7 @@ import pickle
 import numpy as np
 import pytest
 import torch
+from helpers import run_cli
 
 from glopro_cli.body.lbs import joints45, pose_chain
 from glopro_cli.body.state import BodyState
@@ -14,8 +15,6 @@ from glopro_cli.io.tum import read_tum
 from glopro_cli.synth.joint_limits import euler_to_quat, respects_limits
 from glopro_cli.synth.motion import SOLE, generate_person
 from glopro_cli.synth.scene import SynthConfig, make_sequence
-
-from helpers import run_cli
 
 
 @pytest.fixture(scope="module")
@@ -41,8 +40,19 @@ def _state_from_3dpw(seq, i: int) -> BodyState:
 def test_pickle_has_3dpw_keys_shapes_and_dtypes(synth_dir):
     with open(synth_dir / "sequenceFiles/test/synth_000.pkl", "rb") as fh:
         raw = pickle.load(fh, encoding="latin1")
-    for key in ("sequence", "genders", "betas", "poses", "trans", "cam_poses", "cam_intrinsics", "poses2d",
-                "jointPositions", "campose_valid", "img_frame_ids"):  # fmt: skip
+    for key in (
+        "sequence",
+        "genders",
+        "betas",
+        "poses",
+        "trans",
+        "cam_poses",
+        "cam_intrinsics",
+        "poses2d",
+        "jointPositions",
+        "campose_valid",
+        "img_frame_ids",
+    ):
         assert key in raw
     assert isinstance(raw["sequence"], str) and len(raw["genders"]) == 2
     N = 45
@@ -130,8 +140,22 @@ def test_joint_limit_check_rejects_an_overbent_elbow():
 
 
 def test_synth_cli_writes_the_layout(tmp_path):
-    r = run_cli("synth", "--out", tmp_path, "--sequences", "2", "--frames", "6", "--persons", "1",
-                "--resolution", "160x120", "--no-images", "--camera", "static")  # fmt: skip
+    r = run_cli(
+        "synth",
+        "--out",
+        tmp_path,
+        "--sequences",
+        "2",
+        "--frames",
+        "6",
+        "--persons",
+        "1",
+        "--resolution",
+        "160x120",
+        "--no-images",
+        "--camera",
+        "static",
+    )
     assert r.returncode == 0, r.stderr
     assert len(r.stdout.strip().splitlines()) == 2
     for name in ("synth_000", "synth_001"):
@@ -154,10 +178,14 @@ def test_demo_ground_truth_is_what_its_documented_command_makes(open_model):
 
     root = Path(__file__).resolve().parents[2] / "examples" / "demo"
     committed = read_3dpw(root / "sequenceFiles/test/demo_000.pkl")
-    cfg = SynthConfig(frames=300, persons=2, camera="follow", resolution=(640, 480), seed=7, split="test",
-                      images=False, prefix="demo")  # fmt: skip
+    cfg = SynthConfig(
+        frames=300, persons=2, camera="follow", resolution=(640, 480), seed=7, split="test", images=False, prefix="demo"
+    )
     plan = plan_sequence(open_model, cfg, 0)
     assert np.array_equal(plan.seq.poses, committed.poses)
     assert np.array_equal(plan.seq.cam_poses, committed.cam_poses)
     assert np.array_equal(plan.seq.poses2d, committed.poses2d)
-    assert "glopro synth --out examples/demo --frames 300 --persons 2 --camera follow --resolution 640x480 --seed 7 --split test --prefix demo --no-images" in (root.parent / "README.md").read_text()
+    assert (
+        "glopro synth --out examples/demo --frames 300 --persons 2 --camera follow --resolution 640x480 --seed 7 --split test --prefix demo --no-images"
+        in (root.parent / "README.md").read_text()
+    )
