@@ -92,40 +92,58 @@ def _extra_peak_mb(kind: str, samples: int) -> float:
 
 
 def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, samples: int = 4096, log=lambda m: None) -> dict:
+    """Every stage's speed and memory, in one run (compare ratios within it)."""
     torch.set_flush_denormal(True)
     torch.set_num_threads(1)  # as `glopro track` runs
     body = load_body_model()
     model, _ = load_checkpoint(weights)
     model.eval()
-    out: dict = {"threads": torch.get_num_threads(), "weights": weights.name}
-
-    # -- decode and detection on a real video ------------------------------------------------------
-    from ..io import video as video_io
-
     video = video or Path(__file__).resolve().parents[2] / "examples" / "demo" / "video.mp4"
     if not video.is_file():
         raise GloProError("benchmark video not found", video)
+    out: dict = {"threads": torch.get_num_threads(), "weights": weights.name}
     log("decode + detection")
+    out.update(_bench_decode_detect(video))
+    log("models and propagation")
+    per_person, d, g, T_WC = _bench_models(model, body, repeats)
+    out.update(per_person)
+    log(f"sampling baseline ({samples} samples)")
+    out.update(_bench_sampling(body, g, samples, out["propagate_mesh_ms_per_person"]))
+    out.update(_bench_hdf5(body, d, g, T_WC))
+    log("scaling")
+    out.update(_bench_scaling(model, body))
+    log("end to end")
+    out.update(_bench_end_to_end(video, weights))
+    out["peak_rss_MB"] = _peak_rss_mb()
+    return out
+
+
+def _bench_decode_detect(video: Path) -> dict:
+    """Decoding, the BlazePose detector per frame and the landmark model per person."""
+    from ..detect.blazepose import BlazePose
+    from ..io import video as video_io
+
     t0 = time.perf_counter()
     images = [img for k, _, img in video_io.frames(video) if k < 60]
-    out["decode_ms_per_frame"] = 1000 * (time.perf_counter() - t0) / len(images)
-    from ..detect.blazepose import BlazePose
-
+    out = {"decode_ms_per_frame": 1000 * (time.perf_counter() - t0) / len(images)}
     det = BlazePose(track_rois=False)
-    det_times, lm_times, people = [], [], []
+    det_times, lm_times = [], []
     for img in images[::6]:
         t0 = time.perf_counter()
         det.detect(img)
         det_times.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         found = det(img)
-        people.append(len(found))
         lm_times.append((time.perf_counter() - t0 - det_times[-1]) / max(len(found), 1))
     out["detection_ms_per_frame"] = 1000 * statistics.median(det_times)
     out["landmarks_ms_per_person"] = 1000 * max(statistics.median(lm_times), 0.0)
+    return out
 
-    # -- models and propagation, per person ------------------------------------------------------
-    log("models and propagation")
+
+@torch.inference_mode()
+def _bench_models(model, body, repeats: int):
+    """GloPro's own per-person work: virtual-camera input, image model, motion model, fusion,
+    propagation. Returns the timings, a detection, its image prior and the clip's poses."""
     K, T_WC, dets = _gt_clip(body, 12, 1)
     d = next(x for x in dets if x)[0]
     kp, cov, conf, box = (
@@ -134,38 +152,44 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
         (d.keypoints[:, 2] * d.presence)[None],
         d.bbox[None],
     )
-    with torch.inference_mode():
-        obs = lift_input(kp, cov, conf, box, K)
-        out["lift_input_ms_per_person"] = median_ms(lambda: lift_input(kp, cov, conf, box, K), repeats)
-        out["image_model_ms_per_person"] = median_ms(lambda: model.image_model(obs), repeats)
-        g = model.image_model(obs)
-        T = torch.as_tensor(T_WC[:5], dtype=torch.float32)
-        hist = [g] * 4
-        out["motion_model_ms_per_person"] = median_ms(lambda: model.motion_model(hist, T[None, :4], T[4:5]), repeats)
-        gm = model.motion_model(hist, T[None, :4], T[4:5])
-        out["fusion_ms_per_person"] = median_ms(lambda: model.fusion(g, gm), repeats)
-        out["propagate_joints45_ms_per_person"] = median_ms(lambda: propagate_joints(body, g.mean, g.var), repeats)
-        out["propagate_mesh_ms_per_person"] = median_ms(lambda: propagate_vertices(body, g.mean, g.var), repeats)
-        from ..body.lbs import skin
+    from ..body.lbs import skin
 
-        out["body_forward_mesh_ms"] = median_ms(lambda: skin(body, g.mean), repeats)
+    out = {}
+    obs = lift_input(kp, cov, conf, box, K)
+    out["lift_input_ms_per_person"] = median_ms(lambda: lift_input(kp, cov, conf, box, K), repeats)
+    out["image_model_ms_per_person"] = median_ms(lambda: model.image_model(obs), repeats)
+    g = model.image_model(obs)
+    T = torch.as_tensor(T_WC[:5], dtype=torch.float32)
+    hist = [g] * 4
+    out["motion_model_ms_per_person"] = median_ms(lambda: model.motion_model(hist, T[None, :4], T[4:5]), repeats)
+    gm = model.motion_model(hist, T[None, :4], T[4:5])
+    out["fusion_ms_per_person"] = median_ms(lambda: model.fusion(g, gm), repeats)
+    out["propagate_joints45_ms_per_person"] = median_ms(lambda: propagate_joints(body, g.mean, g.var), repeats)
+    out["propagate_mesh_ms_per_person"] = median_ms(lambda: propagate_vertices(body, g.mean, g.var), repeats)
+    out["body_forward_mesh_ms"] = median_ms(lambda: skin(body, g.mean), repeats)
+    return out, d, g, T_WC
 
-        # -- the ProHMR-style alternative: 4096 samples of the same Gaussian, each skinned ---------
-        log(f"sampling baseline ({samples} samples)")
-        t0 = time.perf_counter()
-        mc_mean, mc_cov = monte_carlo(body, g.mean, g.var, samples, what="mesh", chunk=256)
-        out["sampling_mesh_ms"] = 1000 * (time.perf_counter() - t0)
-        _, lin_cov = propagate_vertices(body, g.mean, g.var)
-        out["sampling_extra_peak_MB"] = _extra_peak_mb("sampling", samples)
-        out["linear_extra_peak_MB"] = _extra_peak_mb("linear", samples)
-        tr_lin = torch.diagonal(lin_cov[0], dim1=-2, dim2=-1).sum(-1)
-        tr_mc = torch.diagonal(mc_cov, dim1=-2, dim2=-1).sum(-1)
-        rel = ((tr_mc - tr_lin).abs() / tr_lin).numpy()
-        out["sampling_vs_linear_variance_rel_diff_median"] = float(np.median(rel))
-        out["sampling_vs_linear_variance_rel_diff_p95"] = float(np.percentile(rel, 95))
-        out["ratio_sampling_to_linear_mesh"] = out["sampling_mesh_ms"] / out["propagate_mesh_ms_per_person"]
 
-    # -- HDF5 write ----------------------------------------------------------------------------------
+@torch.inference_mode()
+def _bench_sampling(body, g, samples: int, linear_ms: float) -> dict:
+    """The ProHMR-style alternative: ``samples`` draws of the same Gaussian, each skinned."""
+    t0 = time.perf_counter()
+    _, mc_cov = monte_carlo(body, g.mean, g.var, samples, what="mesh", chunk=256)
+    out = {"sampling_mesh_ms": 1000 * (time.perf_counter() - t0)}
+    _, lin_cov = propagate_vertices(body, g.mean, g.var)
+    out["sampling_extra_peak_MB"] = _extra_peak_mb("sampling", samples)
+    out["linear_extra_peak_MB"] = _extra_peak_mb("linear", samples)
+    tr_lin = torch.diagonal(lin_cov[0], dim1=-2, dim2=-1).sum(-1)
+    tr_mc = torch.diagonal(mc_cov, dim1=-2, dim2=-1).sum(-1)
+    rel = ((tr_mc - tr_lin).abs() / tr_lin).numpy()
+    out["sampling_vs_linear_variance_rel_diff_median"] = float(np.median(rel))
+    out["sampling_vs_linear_variance_rel_diff_p95"] = float(np.percentile(rel, 95))
+    out["ratio_sampling_to_linear_mesh"] = out["sampling_mesh_ms"] / linear_ms
+    return out
+
+
+def _bench_hdf5(body, d, g, T_WC) -> dict:
+    """Encoding and writing 100 track rows, as `track` does at a flush."""
     from ..io.hdf5_tracks import TracksWriter
     from ..io.tracks_codec import encode
     from ..tracking.run import track_rows
@@ -176,34 +200,39 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     with tempfile.TemporaryDirectory() as tmp:
         w = TracksWriter(Path(tmp) / "b.h5", {"bench": True})
         t0 = time.perf_counter()
-        w.add_rows(0, encode(body, track_rows(rows), ts))  # as `track` does: one batch per flush
+        w.add_rows(0, encode(body, track_rows(rows), ts))
         w.checkpoint(100, {"bench": torch.zeros(1)})
-        out["hdf5_write_ms_per_row"] = 1000 * (time.perf_counter() - t0) / 100
+        out = {"hdf5_write_ms_per_row": 1000 * (time.perf_counter() - t0) / 100}
         w.finish(100)
+    return out
 
-    # -- scaling: people and frames (tracker on GT detections, no decode/detection) --------------------
-    log("scaling")
+
+def _bench_scaling(model, body) -> dict:
+    """The tracker on GT detections (no decoding or detection) with 1, 2, 4 people, and 1,000
+    frames in one run: linear cost means the total is 10× the first 100 frames' time."""
+    out = {}
     for P in (1, 2, 4):
         K, T_WC, dets = _gt_clip(body, 100, P, seed=P)
         s, _ = _tracker_seconds(model, body, K, T_WC, dets)
         out[f"tracker_ms_per_frame_{P}p"] = 1000 * s / 100
-    # 1,000 frames in one run: linear cost means the total is 10x the first 100 frames' time
     K, T_WC, dets = _gt_clip(body, 1000, 2, seed=7)
     s1000, blocks = _tracker_seconds(model, body, K, T_WC, dets)
     out["tracker_seconds_first_100_frames"] = blocks[0]
     out["tracker_seconds_1000_frames"] = s1000
     out["tracker_seconds_per_100_block"] = [round(b, 3) for b in blocks]
     out["ratio_1000_to_100_frames"] = s1000 / blocks[0]
+    return out
 
-    # -- end to end on the video ---------------------------------------------------------------------
-    log("end to end")
+
+def _bench_end_to_end(video: Path, weights: Path) -> dict:
+    """`glopro track` on the video with the real detector."""
     from ..tracking.run import TrackOptions, run_track
 
     side = video.parent
     with tempfile.TemporaryDirectory() as tmp:
         s = run_track(video, Path(tmp) / "t.h5", side / "intrinsics.json", side / "traj.txt", TrackOptions(weights=str(weights)))
-    out["end_to_end_fps"] = s["fps"]
-    out["end_to_end_frames"] = s["frames"]
-    out["end_to_end_person_frames_per_s"] = s["fps"] * (s["observed"] + s["predicted"]) / max(s["frames"], 1)
-    out["peak_rss_MB"] = _peak_rss_mb()
-    return out
+    return {
+        "end_to_end_fps": s["fps"],
+        "end_to_end_frames": s["frames"],
+        "end_to_end_person_frames_per_s": s["fps"] * (s["observed"] + s["predicted"]) / max(s["frames"], 1),
+    }

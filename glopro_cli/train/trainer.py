@@ -10,12 +10,12 @@ import dataclasses
 import math
 import os
 import time
+import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import tomllib
 import torch
 
 from ..body.model import BodyModel, load_body_model
@@ -172,7 +172,7 @@ def image_loss(model: GloPro, body: BodyModel, batch, cfg: TrainConfig) -> tuple
     l_b = beta_prior(xi_I).mean()
     w = cfg.loss
     total = w.nll * l_nll + w.kl * kl.mean() + w.rp * rp.mean() + w.beta * l_b
-    return total, {"nll": float(l_nll), "kl": float(kl.mean()), "rp": float(rp.mean()), "beta": float(l_b)}
+    return total, {"nll": l_nll.item(), "kl": kl.mean().item(), "rp": rp.mean().item(), "beta": l_b.item()}
 
 
 def fusion_loss(model: GloPro, items, obs_by_track, cfg: TrainConfig, gen) -> torch.Tensor:
@@ -237,46 +237,20 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     body = load_body_model()
     out = Path(cfg.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    start_epoch = 0
-    opt_state = None
-    if cfg.resume and out.is_file():
-        model, extra = load_checkpoint(out)
-        start_epoch = int(extra.get("epoch", 0))
-        opt_path = out.with_suffix(".optim.pt")
-        opt_state = torch.load(opt_path, weights_only=True) if opt_path.is_file() else None
-        log(f"resuming {out} after epoch {start_epoch}")
-    elif cfg.init:
-        model, _ = load_checkpoint(cfg.init)
-        # the stage's variant decides the ablation switches of the loaded model
-        model.cfg = GloProConfig.from_dict({**model.cfg.to_dict(), "variant": cfg.model.variant})
-        model.motion_model.cfg = model.cfg.motion
-        model.image_model.cfg = model.cfg.image
-        model.image_model.regressor.cfg = model.cfg.image
-    else:
-        model = GloPro(cfg.model)
-    if cfg.init_motion and not cfg.resume:
-        model.motion_model.load_state_dict(load_checkpoint(cfg.init_motion)[0].motion_model.state_dict())
-    model.to(cfg.device)
-
-    files = sequence_files(cfg.data_root, cfg.train_split)
-    if not files:
-        raise GloProError(f"no sequences in {cfg.data_root}/sequenceFiles/{cfg.train_split}")
-    tracks = [t for f in files for t in load_tracks(f, body)]
+    model, start_epoch, opt_state = _initial_model(cfg, out, log)
+    data = _StageData(cfg, body, rng)
     params = _stage_parameters(model, cfg.stage)
     opt = torch.optim.Adam(params, lr=cfg.lr)
     if opt_state is not None:
         opt.load_state_dict(opt_state)
 
-    obs = None
-    if cfg.stage in ("image", "fusion", "end2end"):
-        obs = {(t.name, t.person): load_observations(cfg.data_root, t, cfg.observations) for t in tracks}
-    crops = None
-    if cfg.stage == "image" and cfg.model.image.kind == "hmr":
-        from ..data.observations import CropSet
-
-        crops = CropSet(cfg.data_root, tracks, cfg.model.image.crop_size)
-    length = (cfg.model.motion.history + cfg.rollout) if cfg.stage == "motion" else cfg.window
-    windows = _Windows(tracks, 1 if cfg.stage == "image" else length, rng)
+    def step_loss() -> torch.Tensor:
+        if cfg.stage == "motion":
+            return motion_loss(model, data.windows.sample(cfg.batch), cfg, gen)
+        if cfg.stage == "image":
+            return image_loss(model, body, Observations.training_batch(data.obs, data.windows, cfg.batch, data.crops, rng), cfg)[0]
+        starts = data.windows.sample(cfg.batch, lambda t, s: bool(data.obs[(t.name, t.person)].found[s]))  # a track starts with a detection
+        return fusion_loss(model, starts, data.obs, cfg, gen)
 
     log_path = out.with_suffix(".csv") if rank == 0 else Path(os.devnull)
     new_log = not (cfg.resume and log_path.is_file())
@@ -289,14 +263,7 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
             model.train()
             running = []
             for step in range(cfg.steps_per_epoch):
-                if cfg.stage == "motion":
-                    loss = motion_loss(model, windows.sample(cfg.batch), cfg, gen)
-                elif cfg.stage == "image":
-                    batch = Observations.training_batch(obs, windows, cfg.batch, crops, rng)
-                    loss, _ = image_loss(model, body, batch, cfg)
-                else:  # a track starts with a detection
-                    starts = windows.sample(cfg.batch, lambda t, s: bool(obs[(t.name, t.person)].found[s]))
-                    loss = fusion_loss(model, starts, obs, cfg, gen)
+                loss = step_loss()
                 if not torch.isfinite(loss):
                     raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
                 opt.zero_grad()
@@ -317,6 +284,51 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     return out
 
 
+def _initial_model(cfg: TrainConfig, out: Path, log) -> tuple[GloPro, int, dict | None]:
+    """The model a stage starts from: the checkpoint being resumed (with its epoch and optimiser
+    state), an earlier stage's (``init``, ``init_motion``), or a new one."""
+    start_epoch, opt_state = 0, None
+    if cfg.resume and out.is_file():
+        model, extra = load_checkpoint(out)
+        start_epoch = int(extra.get("epoch", 0))
+        opt_path = out.with_suffix(".optim.pt")
+        opt_state = torch.load(opt_path, weights_only=True) if opt_path.is_file() else None
+        log(f"resuming {out} after epoch {start_epoch}")
+    elif cfg.init:
+        model, _ = load_checkpoint(cfg.init)
+        # the stage's variant decides the ablation switches of the loaded model
+        model.cfg = GloProConfig.from_dict({**model.cfg.to_dict(), "variant": cfg.model.variant})
+        model.motion_model.cfg = model.cfg.motion
+        model.image_model.cfg = model.cfg.image
+        model.image_model.regressor.cfg = model.cfg.image
+    else:
+        model = GloPro(cfg.model)
+    if cfg.init_motion and not cfg.resume:
+        model.motion_model.load_state_dict(load_checkpoint(cfg.init_motion)[0].motion_model.state_dict())
+    return model.to(cfg.device), start_epoch, opt_state
+
+
+class _StageData:
+    """What a stage trains on: the GT person tracks of the train split, their observations
+    (image, fusion, end2end), the hmr crops (image stage of the hmr model) and random windows."""
+
+    def __init__(self, cfg: TrainConfig, body: BodyModel, rng: np.random.Generator):
+        files = sequence_files(cfg.data_root, cfg.train_split)
+        if not files:
+            raise GloProError(f"no sequences in {cfg.data_root}/sequenceFiles/{cfg.train_split}")
+        tracks = [t for f in files for t in load_tracks(f, body)]
+        self.obs = None
+        if cfg.stage in ("image", "fusion", "end2end"):
+            self.obs = {(t.name, t.person): load_observations(cfg.data_root, t, cfg.observations) for t in tracks}
+        self.crops = None
+        if cfg.stage == "image" and cfg.model.image.kind == "hmr":
+            from ..data.observations import CropSet
+
+            self.crops = CropSet(cfg.data_root, tracks, cfg.model.image.crop_size)
+        length = (cfg.model.motion.history + cfg.rollout) if cfg.stage == "motion" else cfg.window
+        self.windows = _Windows(tracks, 1 if cfg.stage == "image" else length, rng)
+
+
 def _stage_parameters(model: GloPro, stage: str) -> list[torch.nn.Parameter]:
     if stage == "image":
         return list(model.image_model.parameters())
@@ -327,3 +339,32 @@ def _stage_parameters(model: GloPro, stage: str) -> list[torch.nn.Parameter]:
             p.requires_grad_(False)
         return list(model.fusion.parameters()) + list(model.motion_model.parameters())
     return list(model.parameters())
+
+
+def prepare_caches(cfg: TrainConfig, kind: str, progress=None) -> int:
+    """`glopro train --prepare KIND`: the observation cache (landmarks | detector | gt) or the hmr
+    crops of the train and validation splits, where missing. Returns how many were built."""
+    from ..data.caches import ensure_crops, ensure_observations
+
+    splits = (cfg.train_split, cfg.val_split)
+    if kind == "crops":
+        return ensure_crops(Path(cfg.data_root), splits, cfg.model.image.crop_size, cfg.observations, progress=progress)
+    return ensure_observations(Path(cfg.data_root), splits, kind, seed=cfg.seed, progress=progress)
+
+
+def run_training(cfg: TrainConfig, config_path: Path, log: Callable[[str], None] = print) -> Path:
+    """`glopro train`: the checkpoint is claimed first (never one of the inputs, one writer;
+    under torchrun only rank 0 writes outputs), then :func:`train`."""
+    import contextlib
+
+    from ..io.outputs import claim_output
+
+    rank0 = os.environ.get("RANK", "0") == "0"
+    inputs = [Path(config_path)] + [Path(p) for p in (cfg.init, cfg.init_motion) if p]
+    if rank0:
+        try:
+            Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise GloProError(f"cannot make the output folder: {e.strerror}", Path(cfg.out).parent) from None
+    with claim_output(Path(cfg.out), inputs) if rank0 else contextlib.nullcontext():
+        return train(cfg, log=log)

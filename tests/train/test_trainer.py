@@ -1,0 +1,62 @@
+"""The staged trainer runs each stage end to end on a tiny synthetic dataset, through the same
+filter step as inference (fusion windows), and writes loadable, resumable checkpoints."""
+
+import numpy as np
+import pytest
+import torch
+
+from glopro_cli.body.model import load_body_model
+from glopro_cli.models.checkpoint import load_checkpoint
+from glopro_cli.synth.scene import SynthConfig, make_sequence
+from glopro_cli.train.trainer import TrainConfig, prepare_caches, train
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tiny")
+    body = load_body_model()
+    for split, seed in (("train", 5), ("val", 6)):
+        cfg = SynthConfig(sequences=2, frames=30, persons=1, camera="static", resolution=(160, 120), seed=seed,
+                          images=False, occluders=0, split=split, prefix=split)  # fmt: skip
+        for i in range(2):
+            make_sequence(body, cfg, i, root, single=False)
+    base = TrainConfig(data_root=str(root), observations="gt", batch=4, steps_per_epoch=2, epochs=1, window=8, rollout=3)
+    assert prepare_caches(base, "gt") == 4
+    assert prepare_caches(base, "gt") == 0  # cached
+    return root, base
+
+
+@pytest.mark.parametrize("stage", ["image", "motion", "fusion"])
+def test_each_stage_trains_and_writes_a_loadable_checkpoint(stage, tiny_data, tmp_path):
+    root, base = tiny_data
+    out = tmp_path / f"{stage}.pt"
+    cfg = TrainConfig(**{**base.__dict__, "stage": stage, "out": str(out)})
+    before = {k: v.clone() for k, v in load_checkpoint_or_new(cfg).items()}
+    assert train(cfg, log=lambda m: None) == out
+    model, extra = load_checkpoint(out)
+    assert extra["epoch"] == 1 and extra["stage"] == stage
+    log = (tmp_path / f"{stage}.csv").read_text().splitlines()
+    assert len(log) == 2 and np.isfinite(float(log[1].split(",")[2]))
+    # the stage's own parameters moved
+    part = {"image": "image_model.", "motion": "motion_model.", "fusion": "fusion."}[stage]
+    after = model.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in after if k.startswith(part))
+
+
+def load_checkpoint_or_new(cfg):
+    from glopro_cli.models.glopro import GloPro
+
+    torch.manual_seed(cfg.seed)
+    return GloPro(cfg.model).state_dict()
+
+
+def test_resume_continues_after_the_last_epoch(tiny_data, tmp_path):
+    _, base = tiny_data
+    out = tmp_path / "m.pt"
+    cfg = TrainConfig(**{**base.__dict__, "stage": "motion", "out": str(out)})
+    train(cfg, log=lambda m: None)
+    logs = []
+    train(TrainConfig(**{**cfg.__dict__, "epochs": 2, "resume": True}), log=logs.append)
+    assert any("after epoch 1" in m for m in logs)
+    assert load_checkpoint(out)[1]["epoch"] == 2
+    assert len((tmp_path / "m.csv").read_text().splitlines()) == 3
