@@ -192,8 +192,23 @@ def generate_person(
     theta = euler_to_quat(euler)
     betas = rng.normal(0, 0.8, 10).clip(-2.5, 2.5) if betas is None else betas
 
-    # body-frame sole points: FK with the root at the origin, only the yaw offset missing
-    q_body = _yaw_pitch_quat(yaw_osc, root_pitch)
+    soles = _body_frame_soles(model, betas, theta, _yaw_pitch_quat(yaw_osc, root_pitch))
+    r, contact, headings = _walk(soles, walk, phase, start_xz, home_radius, rng)
+    q_WH = _yaw_pitch_quat(headings + yaw_osc, root_pitch)
+    return PersonMotion(
+        betas=np.asarray(betas, dtype=np.float64),
+        theta=theta,
+        q_WH=q_WH,
+        r_WH=r,
+        contact=contact,
+        activity=[str(a) for a in curves["labels"]],
+    )
+
+
+def _body_frame_soles(model: BodyModel, betas: np.ndarray, theta: np.ndarray, q_body: np.ndarray) -> dict[str, np.ndarray]:
+    """Each foot's sole points (T,3,3) in the body frame: FK with the root at the origin, only
+    the heading about Y missing."""
+    n_frames = len(theta)
     st = BodyState(
         betas=torch.as_tensor(np.broadcast_to(betas, (n_frames, 10)).copy()),
         theta=torch.as_tensor(theta),
@@ -202,9 +217,23 @@ def generate_person(
     )
     with torch.inference_mode():
         j45 = joints45(model, pose_chain(model, st)).numpy()
-    soles = {k: j45[:, list(v)] for k, v in SOLE.items()}  # (T,3,3)
+    return {k: j45[:, list(v)] for k, v in SOLE.items()}
 
-    # heading steering + foot locking, frame by frame
+
+def _about_y(v: np.ndarray, yaw: float) -> np.ndarray:
+    """Body-frame offsets (...,3) rotated about Y by ``yaw``."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    out = v.copy()
+    out[..., 0] = c * v[..., 0] + s * v[..., 2]
+    out[..., 2] = -s * v[..., 0] + c * v[..., 2]
+    return out
+
+
+def _walk(soles: dict, walk: np.ndarray, phase: np.ndarray, start_xz: np.ndarray, home_radius: float, rng: np.random.Generator):
+    """The root path with foot locking, frame by frame: steer toward random waypoints around
+    ``start_xz``, pin the stance foot where it touched down, keep its lowest point at y = 0.
+    Returns the root positions (T,3), foot contacts (T,2) and headings (T,)."""
+    n_frames = len(walk)
     heading = rng.uniform(-np.pi, np.pi)
     waypoint = start_xz + rng.uniform(-home_radius, home_radius, 2)
     r = np.zeros((n_frames, 3))
@@ -212,14 +241,6 @@ def generate_person(
     headings = np.zeros(n_frames)
     locked = "left"
     anchor = None
-
-    def world(v, yaw):  # rotate body-frame offsets (...,3) about Y
-        c, s = np.cos(yaw), np.sin(yaw)
-        out = v.copy()
-        out[..., 0] = c * v[..., 0] + s * v[..., 2]
-        out[..., 2] = -s * v[..., 0] + c * v[..., 2]
-        return out
-
     for k in range(n_frames):
         pos = start_xz if k == 0 else r[k - 1, [0, 2]]
         if walk[k] > 0.3:  # steer toward the waypoint, turning at most ~70°/s
@@ -237,14 +258,14 @@ def generate_person(
             stance = "left" if c_left <= 0 else "right"
         else:
             stance = locked
-        sole = {s: world(soles[s][k], heading) for s in SOLE}
+        sole = {s: _about_y(soles[s][k], heading) for s in SOLE}
         if anchor is None:
             locked = stance
             anchor = np.array([start_xz[0], 0.0, start_xz[1]]) + sole[locked].mean(0) * [1, 0, 1]
         elif stance != locked:
             # touchdown: the new stance foot is pinned where it was on the previous frame
             locked = stance
-            anchor = r[k - 1] + world(soles[locked][k - 1], headings[k - 1]).mean(0)
+            anchor = r[k - 1] + _about_y(soles[locked][k - 1], headings[k - 1]).mean(0)
             anchor[1] = 0.0
         # root from the locked foot: its sole centre stays at the anchor, its lowest point at y = 0
         root = anchor - sole[locked].mean(0)
@@ -253,15 +274,7 @@ def generate_person(
         contact[k, 0 if locked == "left" else 1] = True
         if walk[k] < 0.02:
             contact[k] = True
-    q_WH = _yaw_pitch_quat(headings + yaw_osc, root_pitch)
-    return PersonMotion(
-        betas=np.asarray(betas, dtype=np.float64),
-        theta=theta,
-        q_WH=q_WH,
-        r_WH=r,
-        contact=contact,
-        activity=[str(a) for a in curves["labels"]],
-    )
+    return r, contact, headings
 
 
 def generate_people(
