@@ -97,3 +97,26 @@ def test_eval_and_track_give_the_same_posteriors_frame_by_frame(clip, tmp_path):
         assert (~tr["observed"]).sum() >= (len(GAP) if track.person == 0 else 0)
         compared += len(fi)
     assert compared > 100
+
+
+def test_hmr_evaluation_feeds_the_cached_crops_through_the_tracker(clip):
+    """The hmr image model reads each person's cached crop (Detection.crop); a frame without a
+    crop is unobserved."""
+    from glopro_cli.models.glopro import GloPro, GloProConfig
+    from glopro_cli.models.image import ImageModelConfig
+
+    seq_path = clip / "sequenceFiles/test/synth_000.pkl"
+    seq = read_3dpw(seq_path)
+    body = load_body_model()
+    torch.manual_seed(0)
+    model = GloPro(GloProConfig(image=ImageModelConfig(kind="hmr", crop_size=32))).eval()
+    obs = _observations_from_json(clip, seq)
+    tracks = load_tracks(seq_path, body)
+    rng = np.random.default_rng(0)
+    crops = {(t.person, k): rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
+             for t in tracks for k in range(seq.n_frames) if obs[t.person].found[k] and k % 3}  # fmt: skip
+    preds = predict_sequence(model, body, tracks, obs, crops)
+    for t, pred in zip(tracks, preds):
+        has_crop = np.array([(t.person, k) in crops for k in range(seq.n_frames)])
+        assert (pred.observed == has_crop).all()
+        assert np.isfinite(pred.g.mean.r_CH.numpy()[has_crop]).all()
