@@ -389,6 +389,7 @@ def track_cmd(
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
     overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Also write a Rerun recording of the finished tracks (as glopro export rrd --video VIDEO)."),
 ):
     """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
     from .tracking.run import TrackOptions, run_manifest, run_track
@@ -400,6 +401,8 @@ def track_cmd(
         detections=str(detections) if detections else None, tiles=tiles, max_people=max_people,
         max_age=max_age, resume=resume, overwrite=overwrite,
     )  # fmt: skip
+    if manifest is not None and rrd is not None:
+        raise typer.BadParameter("one recording per video: run glopro export rrd on each output", param_hint="--rrd")
     if manifest is not None:
         results = run_manifest(manifest, out_dir, shard, opts, log=lambda m: err.print(m, highlight=False))
         if as_json:
@@ -410,6 +413,10 @@ def track_cmd(
         return
     if video is None or intrinsics is None:
         raise typer.BadParameter("give VIDEO and --intrinsics (or --manifest)")
+    if rrd is not None:  # refused before tracking, not after it
+        from .io.outputs import check_output
+
+        check_output(rrd, [video, poses, intrinsics, detections, out], overwrite)
     bar = _LazyProgress("tracking")
     try:
         summary = run_track(video, out, intrinsics, poses, opts, progress=bar.update,
@@ -418,6 +425,11 @@ def track_cmd(
         bar.stop()
     err.print(f"wrote {out}: {summary['tracks']} tracks over {summary['frames']} frames "
               f"({summary['fps']} frames/s)", highlight=False)  # fmt: skip
+    if rrd is not None:  # from the finished file, exactly as glopro export rrd
+        from .io.export_rrd import export_rrd_file
+
+        export_rrd_file(out, rrd, video, body_model, None, overwrite)
+        err.print(f"wrote {rrd} (open it with: rerun {rrd})", highlight=False)
     if as_json:
         typer.echo(json.dumps(summary))
 
@@ -513,7 +525,7 @@ def export_rrd_cmd(
     out: Path = typer.Option(..., "--out", "-o", help="Output Rerun recording (.rrd); open it with `rerun run.rrd`."),
     video: Optional[Path] = typer.Option(None, "--video", help="The tracked video: its frames are shown in the camera frustum."),
     body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
-    vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the mesh colour scale in metres (default: 99th percentile)."),
+    vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the mesh colour scale in metres (default: 0.10, as glopro render)."),
     overwrite: bool = OverwriteOpt,
 ):
     """A Rerun recording: camera path and frustum (with the video), meshes coloured by positional

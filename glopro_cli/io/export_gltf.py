@@ -5,7 +5,9 @@ viewers assume Y up: the camera frame has Y down, the world frame is the traject
 Encoding. Nodes 0..23 are the body model's joints (node j = joint j, named as SMPL names it),
 node 24 the mesh with one skin over them. The mesh is the model's template with the 10 shape
 directions as morph targets, so each frame's own β drives the shape (animated morph weights);
-the inverse bind matrices put the joints at J(β̄) for the track's median β. The animation has
+the inverse bind matrices put the joints at J(β̄) for the track's median β, and the targets
+carry the joints' own shape motion out of the shape directions (see ``gltf_of``), so that the
+mesh follows joints whose offsets change with β. The animation has
 one keyframe per row of the track at the video's timestamps (t = 0: the video's first frame):
 every joint's rotation (θ; the root's q_CH or q_WH) and translation (its offset from its parent
 for that frame's β; the root's: the pelvis). Skinning keeps each vertex's 4 largest weights
@@ -79,9 +81,20 @@ def gltf_of(anim: Animation, body: BodyModel, t0: float, name: str) -> gl.GLTF2:
     beta_med = np.median(anim.betas, 0)
     J_rest = rest_joints(body, torch.as_tensor(beta_med)[None])[0].numpy()
     blob = _Blob()
-    v = body.v_template.astype(np.float32)
     faces = np.asarray(body.faces, np.uint32)
     v_rest = (body.v_template + body.shapedirs @ beta_med).astype(np.float32)
+    joints, weights = skin_weights(body.weights)
+    # Morph targets in the joints' frames: a joint's rest position moves with β, the inverse
+    # bind matrices cannot (one bind pose), so each target is the shape direction minus the
+    # skinning-weighted motion of the vertex's joints, dS_b = S_b − Σ_k w_k ∂J_k/∂β_b, and the
+    # base absorbs the bind pose's share, T + Σ_k w_k ∂J_k/∂β · β̄. Unposed this is T + S β
+    # for every β; posed, only the spread of ∂J_k/∂β between a vertex's joints remains.
+    dJ = body.tensors(torch.float64)["dJ_dbetas"].numpy()  # (24,3,10)
+    W = np.zeros((body.n_vertices, N_SMPL_JOINTS))
+    np.put_along_axis(W, joints.astype(np.int64), weights.astype(np.float64), 1)
+    carried = np.einsum("vk,kcb->vcb", W, dJ)  # (V,3,10)
+    targets = body.shapedirs - carried
+    v = (body.v_template + carried @ beta_med).astype(np.float32)
     prim = gl.Primitive(
         attributes=gl.Attributes(
             POSITION=blob.add(v, "VEC3", gl.ARRAY_BUFFER, minmax=True),
@@ -90,11 +103,10 @@ def gltf_of(anim: Animation, body: BodyModel, t0: float, name: str) -> gl.GLTF2:
         indices=blob.add(faces.reshape(-1), "SCALAR", gl.ELEMENT_ARRAY_BUFFER),
         material=0,
     )
-    joints, weights = skin_weights(body.weights)
     prim.attributes.JOINTS_0 = blob.add(joints, "VEC4", gl.ARRAY_BUFFER)
     prim.attributes.WEIGHTS_0 = blob.add(weights, "VEC4", gl.ARRAY_BUFFER)
     n_betas = body.shapedirs.shape[-1]
-    prim.targets = [{"POSITION": blob.add(body.shapedirs[:, :, b].astype(np.float32), "VEC3", gl.ARRAY_BUFFER, minmax=True)}
+    prim.targets = [{"POSITION": blob.add(targets[:, :, b].astype(np.float32), "VEC3", gl.ARRAY_BUFFER, minmax=True)}
                     for b in range(n_betas)]  # fmt: skip
     mesh = gl.Mesh(name=name, primitives=[prim], weights=beta_med.astype(float).tolist(),
                    extras={"targetNames": [f"beta{b}" for b in range(n_betas)]})  # fmt: skip

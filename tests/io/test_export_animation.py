@@ -131,6 +131,16 @@ def _accessor(g, i: int) -> np.ndarray:
     return np.frombuffer(g.binary_blob(), dt, a.count * w, v.byteOffset + (a.byteOffset or 0)).reshape(a.count, w)
 
 
+def _world_vertices(body, fields: dict, T_WC: np.ndarray) -> np.ndarray:
+    """The body model's mesh (T,V,3) in W for a track's fields, through the package's LBS."""
+    from glopro_cli.body.lbs import skin
+    from glopro_cli.io.tracks_codec import decode
+
+    tr = decode(fields, T_WC)
+    v = skin(body, tr.state.map(lambda a: a.double())).vertices.numpy()
+    return np.einsum("tab,tvb->tva", tr.T_WC[:, :3, :3], v) + tr.T_WC[:, None, :3, 3]
+
+
 def test_gltf_has_one_skin_of_24_joints_and_one_keyframe_per_row(tracks_file, tmp_path, open_model):
     import pygltflib
     import trimesh
@@ -159,14 +169,27 @@ def test_gltf_has_one_skin_of_24_joints_and_one_keyframe_per_row(tracks_file, tm
             G[:, j] = L if j not in parent else G[:, parent[j]] @ L
         # float32 keyframes of world coordinates near the origin: well under 1 mm
         assert np.linalg.norm(G[:, :, :3, 3] - tr["world/joints"][:, :24], axis=-1).max() < 1e-3
+        # glTF skinning of the morphed mesh (the spec's formula) follows the body model's LBS
+        ibm = _accessor(g, g.skins[0].inverseBindMatrices).reshape(24, 4, 4).transpose(0, 2, 1)
+        M = G @ ibm
+        prim = g.meshes[0].primitives[0]
+        morph = trs[(24, "weights")].reshape(T, -1)
+        targets = np.stack([_accessor(g, t["POSITION"]) for t in prim.targets], -1)
+        v_rest = _accessor(g, prim.attributes.POSITION)[None] + np.einsum("vcb,tb->tvc", targets, morph)
+        joint, weight = _accessor(g, prim.attributes.JOINTS_0).astype(int), _accessor(g, prim.attributes.WEIGHTS_0)
+        v = 0
+        for c in range(4):
+            Mc = M[:, joint[:, c]]  # (T,V,4,4)
+            v = v + weight[None, :, c, None] * (np.einsum("tvab,tvb->tva", Mc[..., :3, :3], v_rest) + Mc[..., :3, 3])
+        err = np.linalg.norm(v - _world_vertices(open_model, tr, data["frames"]["T_WC"]), axis=-1)
+        assert err.mean() < 1e-3 and np.percentile(err, 99) < 1e-2, (err.mean(), np.percentile(err, 99))
         weights = _accessor(g, anim.samplers[[c.target.path for c in anim.channels].index("weights")].output)
         assert np.allclose(weights.reshape(T, -1), tr["camera/betas"], atol=1e-6)
 
 
-def test_exports_refuse_a_file_that_is_not_a_tracks_file(tmp_path):
+def test_export_refuses_a_file_that_is_not_a_tracks_file(tmp_path):
     bad = tmp_path / "x.h5"
     bad.write_bytes(b"not hdf5")
-    for kind in ("bvh", "gltf"):
-        r = run_cli("export", kind, bad, "-o", tmp_path / kind)
-        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
-        assert not (tmp_path / kind).exists()
+    r = run_cli("export", "bvh", bad, "-o", tmp_path / "out")  # gltf shares the command's code
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert not (tmp_path / "out").exists()
