@@ -528,8 +528,7 @@ def export_rrd_cmd(
     vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the mesh colour scale in metres (default: 0.10, as glopro render)."),
     overwrite: bool = OverwriteOpt,
 ):
-    """A Rerun recording: camera path and frustum (with the video), meshes coloured by positional
-    std, the 45 joints with 1-σ ellipsoids, observed/predicted, on the video's timeline."""
+    """A Rerun recording (camera, video, meshes by std, joints with 1-σ ellipsoids) to open with `rerun`."""
     from .io.export_rrd import export_rrd_file
 
     n = export_rrd_file(tracks_file, out, video, body_model, vmax, overwrite)
