@@ -188,19 +188,23 @@ def claim_output(
 
 
 def verify_video(tmp: str | Path, frames: int, final: str | Path) -> None:
-    """Refuse a video that OpenCV wrote short: its writer drops frames silently when the disk
-    fills, so the container must hold ``frames`` frames and the last one must decode."""
-    import cv2
+    """Refuse a video written short: writers can drop frames silently (OpenCV's) or fail at the
+    end when the disk fills, so the container must hold ``frames`` frames and its last one must
+    decode (read back with PyAV, the package's decoder: io.video)."""
+    import av
 
-    cap = cv2.VideoCapture(str(tmp))
+    n, ok = 0, False
     try:
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0) if cap.isOpened() else 0
-        ok = n == frames
-        if ok and frames > 0:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, frames - 1)
-            ok, _ = cap.read()
-    finally:
-        cap.release()
+        with av.open(str(tmp), "r") as box:
+            st = box.streams.video[0]
+            n = int(st.frames or 0)
+            ok = n == frames
+            if ok and frames > 0:
+                if st.duration is not None:  # the last keyframe onwards
+                    box.seek((st.start_time or 0) + st.duration, stream=st, backward=True)
+                ok = any(True for _ in box.decode(st))
+    except (av.error.FFmpegError, OSError, IndexError):
+        ok = False
     if not ok:
         free = _free_bytes(Path(tmp).parent)
         why = "the disk is full" if free is not None and free < (1 << 20) else "the video writer failed"

@@ -3,9 +3,10 @@ track ids."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
+import av
 import cv2
 import numpy as np
 import torch
@@ -16,8 +17,8 @@ from ..errors import GloProError
 from ..geometry.camera import Intrinsics
 from . import video as video_io
 from .atomic import atomic_path
-from .outputs import verify_video
 from .exports import colors_for, vertex_std
+from .outputs import verify_video
 from .raster import Mesh, paint_meshes
 from .tracks_codec import TrackRows, decode_file
 
@@ -31,7 +32,8 @@ def render_overlay(
     alpha: float = 0.7,
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
-    """Write ``out`` (mp4): each frame with the meshes of the tracks seen at that frame (camera
+    """Write ``out`` (H.264 MP4, which browsers play; frames at the source's presentation
+    times): each frame with the meshes of the tracks seen at that frame (camera
     frame), faces coloured by the mean vertex std (turbo, 0 .. vmax m), unobserved (motion-only)
     frames drawn lighter, ids at the head. Returns the number of frames written."""
     info = video_io.probe(video)
@@ -49,12 +51,15 @@ def render_overlay(
     fps = float(data["attrs"].get("fps", info.fps or 30.0))
     n = 0
     eye = np.eye(4)
+    t0 = None
     with atomic_path(out, suffix=".part.mp4") as tmp:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (info.width, info.height))
-        if not writer.isOpened():
-            raise GloProError("OpenCV cannot open an mp4 video writer", out)
         try:
-            for k, _t, rgb in video_io.frames(video):
+            writer = video_io.H264Writer(tmp, info.width, info.height, fps)
+        except (av.error.FFmpegError, OSError) as e:
+            raise GloProError(f"cannot open an H.264 video writer: {e}", out) from None
+        try:
+            for k, t, rgb in video_io.frames(video):
+                t0 = t if t0 is None else t0
                 img = rgb.copy()
                 labels = []
                 for tid, tr, r in by_frame.get(k, []):
@@ -73,11 +78,18 @@ def render_overlay(
                 for tid, u, vv in labels:
                     cv2.putText(img, f"#{tid}", (int(u) - 10, int(vv) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
                 cv2.putText(img, f"frame {k}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
-                writer.write(np.ascontiguousarray(img[..., ::-1]))
+                writer.write(img, None if t is None or t0 is None else t - t0)
                 n += 1
                 if progress:
                     progress(n, info.frame_count)
-        finally:
-            writer.release()
-        verify_video(tmp, n, out)  # OpenCV drops frames silently on a full disk
+            writer.close()
+        except (av.error.FFmpegError, OSError) as e:
+            # a full disk fails the muxer: verify_video names why, with what the file holds
+            try:
+                writer.box.close()
+            except (av.error.FFmpegError, OSError):
+                pass
+            verify_video(tmp, n + 1, out)
+            raise GloProError(f"cannot write the video: {e}", out) from None
+        verify_video(tmp, n, out)  # the container holds every frame and its last one decodes
     return n

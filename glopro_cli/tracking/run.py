@@ -12,9 +12,9 @@ import dataclasses
 import os
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
@@ -25,13 +25,13 @@ from ..errors import GloProError, GloProInterrupted
 from ..io import video as video_io
 from ..io.fingerprints import fingerprints
 from ..io.hdf5_tracks import TracksWriter, partial_path
-from ..io.outputs import claim_output
 from ..io.intrinsics import intrinsics_to_dict, read_intrinsics
+from ..io.outputs import claim_output
 from ..io.tracks_codec import TrackRows, encode
 from ..io.tum import Trajectory, read_tum, timestamp_unit
+from ..models.checkpoint import load_checkpoint
 from ..models.filter import FilterConfig
 from ..models.gaussian import BodyGaussian
-from ..models.checkpoint import load_checkpoint
 from ..options import check_device
 from ..paths import weights_file
 from .resume import check_resumable
@@ -44,7 +44,7 @@ class TrackOptions:
     weights: str | None = None  # default: weights/glopro_<image_model>.pt
     body_model: str | None = None
     device: str = "cpu"
-    fps: float | None = None  # default: the container's
+    fps: float | None = None  # fixed rate: frame k at start + k / fps; default: the container's presentation times
     start_time: float | None = None  # timestamp of frame 0; default: the trajectory's first
     time_offset: float = 0.0
     pose_tolerance: float = 0.05  # s beyond the trajectory's ends
@@ -74,25 +74,55 @@ def check_numbers(opts: TrackOptions) -> None:
         raise GloProError(f"--pose-tolerance must be a finite number of seconds >= 0, got {opts.pose_tolerance}")
 
 
-def frame_poses(opts: TrackOptions, poses: Path | None, n_frames: int, fps: float, log=lambda m: None):
-    """Timestamps (F,), T_WC (F,4,4) with NaN where unknown, validity (F,). Trajectory
-    timestamps in nanoseconds or microseconds are converted to seconds (``log`` warns)."""
+def video_clock(info: video_io.VideoInfo, fps: float, fixed_rate: bool) -> np.ndarray:
+    """(F,) each frame's time since frame 0 in s: the container's presentation times relative to
+    the first decoded frame's, or k / fps when ``fixed_rate`` (--fps) or the container has no
+    timestamps. F covers the container's stated count too (a cut file states more than it holds);
+    frames past the last timestamp continue at ``fps``."""
+    n = max(info.frame_count, len(info.times), 1)
+    if fixed_rate or info.first_time is None or not len(info.times):
+        return np.arange(n) / fps
+    rel = info.times - info.first_time
+    rel = rel[rel > -1e-9]  # packets before the first frame the decoder gives (none, usually)
+    if not len(rel):
+        return np.arange(n) / fps
+    extra = np.arange(1, n - len(rel) + 1) / fps
+    return np.concatenate([rel, rel[-1] + extra])
+
+
+def read_trajectory(opts: TrackOptions, poses: Path | None, duration: float, log=lambda m: None) -> Trajectory | None:
+    """The camera trajectory in seconds (None: a static camera). Timestamps in nanoseconds or
+    microseconds are converted (``log`` warns), judged against the video's ``duration`` s."""
     if poses is None:
         if not opts.static_camera:
             raise GloProError("no camera trajectory: pass --poses traj.txt, or --static-camera for a fixed camera")
-        t0 = opts.start_time or 0.0
-        ts = t0 + opts.time_offset + np.arange(n_frames) / fps
-        return ts, np.broadcast_to(np.eye(4), (n_frames, 4, 4)).copy(), np.ones(n_frames, bool)
+        return None
     traj = read_tum(poses)
-    unit, to_seconds = timestamp_unit(traj, n_frames / fps, poses)
+    unit, to_seconds = timestamp_unit(traj, duration, poses)
     if to_seconds != 1.0:
-        log(f"warning: {poses}: the timestamps are in {unit}, not seconds (pose steps of "
-            f"{np.median(np.diff(traj.timestamps)):.4g}): converted to seconds")  # fmt: skip
+        log(
+            f"warning: {poses}: the timestamps are in {unit}, not seconds (pose steps of "
+            f"{np.median(np.diff(traj.timestamps)):.4g}): converted to seconds"
+        )
         traj = Trajectory(traj.timestamps * to_seconds, traj.T_WC)
-    t0 = traj.timestamps[0] if opts.start_time is None else opts.start_time
-    ts = t0 + opts.time_offset + np.arange(n_frames) / fps
-    T, valid = traj.at(ts, opts.pose_tolerance)
-    return ts, T, valid
+    return traj
+
+
+def clock_start(opts: TrackOptions, traj: Trajectory | None) -> float:
+    """The timestamp of frame 0 in the trajectory's clock: --start-time (default: the first
+    pose's, or 0 for a static camera) plus --time-offset."""
+    if opts.start_time is not None:
+        t0 = opts.start_time
+    else:
+        t0 = 0.0 if traj is None else float(traj.timestamps[0])
+    return t0 + opts.time_offset
+
+
+def frame_poses(opts: TrackOptions, traj: Trajectory | None, ts: np.ndarray):
+    """T_WC (F,4,4) with NaN where unknown and validity (F,) at the frame timestamps ``ts`` (F,)."""
+    if traj is None:
+        return np.broadcast_to(np.eye(4), (len(ts), 4, 4)).copy(), np.ones(len(ts), bool)
+    return traj.at(ts, opts.pose_tolerance)
 
 
 def world_origin(T_WC: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -124,6 +154,10 @@ class _Interrupt:
         self._old = {}
 
     def __enter__(self):
+        import threading
+
+        if threading.current_thread() is not threading.main_thread():
+            return self  # a Dask worker's task thread: signals are the worker's (tracking.cluster)
         for s in (signal.SIGINT, signal.SIGTERM):
             self._old[s] = signal.signal(s, self._handle)
         return self
@@ -167,11 +201,13 @@ def run_track(
 def _input_files(video, intrinsics, poses, opts: TrackOptions) -> dict[str, Path | None]:
     """Every file a run reads, by role (None: not used), for the output guard and --resume."""
     return {
-        "video": Path(video), "poses": None if poses is None else Path(poses), "intrinsics": Path(intrinsics),
+        "video": Path(video),
+        "poses": None if poses is None else Path(poses),
+        "intrinsics": Path(intrinsics),
         "detections": Path(opts.detections) if opts.detections else None,
         "weights": Path(opts.weights) if opts.weights else weights_file(opts.image_model),
         "body_model": Path(opts.body_model) if opts.body_model else default_model_path(),
-    }  # fmt: skip
+    }
 
 
 def _test_interrupt() -> tuple[int, int] | None:
@@ -190,10 +226,13 @@ class _Run:
 
     video: Path
     out: Path
-    poses: Path | None
+    traj: Trajectory | None  # the camera trajectory in s (None: static camera)
     fps: float
     n_expected: int  # the container's frame count (0: unknown)
-    ts: np.ndarray  # (F,) frame timestamps
+    fixed_rate: bool  # --fps: frame k is at t_base + k / fps, whatever the container says
+    t_base: float  # the timestamp of frame 0 (--start-time or the first pose, plus --time-offset)
+    first_time: float | None  # the container's presentation time of frame 0 (None: it has none)
+    ts: np.ndarray  # (F,) frame timestamps in the trajectory's clock
     T_WC: np.ndarray  # (F,4,4) camera poses, NaN where none
     pose_valid: np.ndarray  # (F,)
     source: object  # the box source
@@ -212,11 +251,19 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
         raise GloProError("the video does not state its frame rate; pass --fps", video)
     K = read_intrinsics(intrinsics, (info.width, info.height))
     n_expected = info.frame_count if info.frame_count > 0 else 0
-    ts, T_WC, pose_valid = frame_poses(opts, poses, max(n_expected, 1), fps, log)
+    fixed_rate = opts.fps is not None
+    rel = video_clock(info, fps, fixed_rate)  # refined by each decoded frame's own time (_sync_clock)
+    duration = float(rel[-1] - rel[0]) + (float(np.median(np.diff(rel))) if len(rel) > 1 else 1.0 / fps)
+    traj = read_trajectory(opts, poses, duration, log)
+    t_base = clock_start(opts, traj)
+    ts = t_base + rel
+    T_WC, pose_valid = frame_poses(opts, traj, ts)
     origin = world_origin(T_WC, pose_valid)
     if poses is not None and not pose_valid.all():
-        log(f"warning: {int((~pose_valid).sum())} of {len(pose_valid)} frames lie outside the trajectory "
-            f"(beyond {opts.pose_tolerance} s): they are tracked in the camera frame and flagged")  # fmt: skip
+        log(
+            f"warning: {int((~pose_valid).sum())} of {len(pose_valid)} frames lie outside the trajectory "
+            f"(beyond {opts.pose_tolerance} s): they are tracked in the camera frame and flagged"
+        )
     source = _detection_source(opts, info)
     check_device(opts.device)
     body = load_body_model(opts.body_model)
@@ -227,13 +274,22 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
     life = FilterConfig() if opts.max_age is None else FilterConfig(max_age=opts.max_age)
     tracker = Tracker(model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits), origin=origin)
     meta = {
-        "intrinsics": intrinsics_to_dict(K), "fps": fps, "video": str(video), "video_width": info.width,
-        "video_height": info.height, "body_model": body.name, "body_model_sha256": body.sha256,
-        "weights": weights.name, "weights_sha256": sha256_of(weights), "world_origin": origin.tolist(),
+        "intrinsics": intrinsics_to_dict(K),
+        "fps": fps,
+        "video": str(video),
+        "video_width": info.width,
+        "video_height": info.height,
+        "body_model": body.name,
+        "body_model_sha256": body.sha256,
+        "weights": weights.name,
+        "weights_sha256": sha256_of(weights),
+        "world_origin": origin.tolist(),
         "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": dataclasses.asdict(tracker.cfg)},
         "inputs": fingerprints(_input_files(video, intrinsics, poses, opts)),
-    }  # fmt: skip
-    return _Run(video, out, poses, fps, n_expected, ts, T_WC, pose_valid, source, body, tracker, meta)
+    }
+    return _Run(
+        video, out, traj, fps, n_expected, fixed_rate, t_base, info.first_time, ts, T_WC, pose_valid, source, body, tracker, meta
+    )
 
 
 def _open_writer(run: _Run, opts: TrackOptions, log) -> tuple[TracksWriter, int]:
@@ -310,9 +366,10 @@ def _frame_loop(run: _Run, writer: TracksWriter, start: int, opts: TrackOptions,
 
     k = start - 1
     with _Interrupt() as intr, torch.inference_mode():
-        for k, _t, image in video_io.frames(run.video, start=start):
+        for k, t, image in video_io.frames(run.video, start=start):
             if k >= len(run.ts):  # the container under-reported its length: extend the clock
                 _extend_clock(run, opts, k + 1)
+            _sync_clock(run, opts, k, t)
             if k % opts.flush_every == 0 and hasattr(run.source, "reset"):
                 run.source.reset()  # the same detector state at every flush, so resumed runs match
             dets = strongest(run.source(k, image), opts.max_people)
@@ -342,17 +399,36 @@ def _frame_loop(run: _Run, writer: TracksWriter, start: int, opts: TrackOptions,
                 )
         n_frames = k + 1
         if run.n_expected and n_frames < run.n_expected - 1:
-            log(f"warning: the video ended at frame {n_frames} of {run.n_expected} (decoding failed): the output covers the decoded frames")
+            log(
+                f"warning: the video ended at frame {n_frames} of {run.n_expected} (decoding failed): the output covers the decoded frames"
+            )
         tracker.flush_pending()
         flush(n_frames)
     return n_frames
 
 
 def _extend_clock(run: _Run, opts: TrackOptions, n: int) -> None:
-    """More frames than the container stated: timestamps and poses for frames up to ``n``."""
-    extra = np.arange(len(run.ts), n)
-    run.ts = np.concatenate([run.ts, run.ts[0] + extra / run.fps])
-    _, run.T_WC, run.pose_valid = frame_poses(opts, run.poses, n, run.fps)
+    """More frames than the container stated: timestamps (at --fps or the container's rate)
+    and poses for frames up to ``n``."""
+    extra = run.ts[-1] + np.arange(1, n - len(run.ts) + 1) / run.fps
+    T, valid = frame_poses(opts, run.traj, extra)
+    run.ts = np.concatenate([run.ts, extra])
+    run.T_WC = np.concatenate([run.T_WC, T])
+    run.pose_valid = np.concatenate([run.pose_valid, valid])
+
+
+def _sync_clock(run: _Run, opts: TrackOptions, k: int, t: float | None) -> None:
+    """Frame ``k`` as decoded is at its own presentation time ``t`` (s): where it differs from
+    the clock read from the packets up front (a frame the decoder dropped), it wins, and the
+    frame's camera pose follows it. With --fps the fixed-rate clock stands."""
+    if run.fixed_rate or t is None or run.first_time is None:
+        return
+    ts = run.t_base + (t - run.first_time)
+    if abs(ts - run.ts[k]) <= 1e-9:
+        return
+    run.ts[k] = ts
+    T, valid = frame_poses(opts, run.traj, np.array([ts]))
+    run.T_WC[k], run.pose_valid[k] = T[0], valid[0]
 
 
 MANIFEST_COLUMNS = ("video", "poses", "intrinsics", "output")
@@ -415,8 +491,15 @@ def read_manifest(path: Path, static_camera: bool = False) -> list[dict]:
             continue
         else:
             poses = res(r["poses"])
-        out.append({"video": res(r["video"]), "poses": poses, "intrinsics": res(r["intrinsics"]),
-                    "output": Path(r["output"]), "line": line})  # fmt: skip
+        out.append(
+            {
+                "video": res(r["video"]),
+                "poses": poses,
+                "intrinsics": res(r["intrinsics"]),
+                "output": Path(r["output"]),
+                "line": line,
+            }
+        )
     return out
 
 
@@ -430,52 +513,82 @@ def parse_shard(value: str) -> tuple[int, int]:
     return i, n
 
 
-def run_manifest(manifest: Path, out_dir: Path, shard: str, opts: TrackOptions, log=lambda m: None) -> list[dict]:
-    """The manifest's rows of shard i/n (row index mod n == i), skipping outputs that already
-    hold a complete tracks file; no coordinator, so SLURM arrays or GNU parallel split the work.
-
-    Two rows writing one output are refused before any work. A bad row (or one whose run fails
-    with a GloProError) is logged with its line number and the other rows go on; its result is
-    ``{"line", "error"}``, and the caller exits non-zero when any row failed."""
-    from ..io.hdf5_tracks import is_complete_tracks
-
+def plan_manifest(manifest: Path, out_dir: Path, shard: str, opts: TrackOptions) -> list[dict]:
+    """The manifest's jobs of shard i/n (row index mod n == i), each with its output resolved
+    against ``out_dir``; a bad row stays a ``{"line", "error"}`` job. Two rows writing one
+    output are refused (GloProError) before any work, over all shards: every shard must agree
+    on who writes what."""
     i, n = parse_shard(shard)
     manifest = Path(manifest)
     rows = read_manifest(manifest, static_camera=opts.static_camera)
     seen: dict[Path, int] = {}
-    for j in rows:  # over all shards: every shard must agree on who writes what
+    for j in rows:
         if "error" in j:
             continue
-        key = (j["output"] if j["output"].is_absolute() else out_dir / j["output"]).resolve()
+        j["output"] = j["output"] if j["output"].is_absolute() else out_dir / j["output"]
+        key = j["output"].resolve()
         if key in seen:
-            raise GloProError(f"lines {seen[key]} and {j['line']} both write {j['output']}: each row needs its own output", manifest)
+            raise GloProError(
+                f"lines {seen[key]} and {j['line']} both write {j['output']}: each row needs its own output", manifest
+            )
         seen[key] = j["line"]
     jobs = [j for k, j in enumerate(rows) if k % n == i]
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = []
+    return jobs
 
-    def fail(j: dict, message: str) -> None:
-        log(f"error: {manifest}:line {j['line']}: {message}")
-        results.append({"line": j["line"], "error": message})
 
-    for j in jobs:
-        if "error" in j:
-            fail(j, j["error"])
-            continue
-        out = j["output"] if j["output"].is_absolute() else out_dir / j["output"]
-        if is_complete_tracks(out):
-            log(f"skip {out} (done)")
-            results.append({"output": str(out), "skipped": True, "line": j["line"]})
-            continue
-        if out.exists() and not getattr(opts, "overwrite", False):
-            fail(j, f"{out} exists and is not a complete glopro tracks file (not replaced: remove it or choose another output)")
-            continue
-        o = dataclasses.replace(opts, static_camera=j["poses"] is None, resume=partial_path(out).is_file())
-        log(f"line {j['line']}: {j['video']} -> {out}")
-        try:
-            results.append({**run_track(j["video"], out, j["intrinsics"], j["poses"], o, log=log), "line": j["line"]})
-        except GloProInterrupted:
-            raise
-        except GloProError as e:
-            fail(j, str(e))
-    return results
+def run_job(j: dict, opts: TrackOptions, log=lambda m: None) -> dict:
+    """One manifest job: skipped when its output already holds a complete tracks file, resumed
+    when its partial exists, run otherwise. Returns the run's summary with ``line``, or
+    ``{"line", "error"}`` for a bad row or a run that failed with a GloProError (an interrupt
+    propagates). Runs as it is on a Dask worker (tracking.cluster)."""
+    from ..io.hdf5_tracks import is_complete_tracks
+
+    if "error" in j:
+        return {"line": j["line"], "error": j["error"]}
+    out = j["output"]
+    if is_complete_tracks(out):
+        log(f"skip {out} (done)")
+        return {"output": str(out), "skipped": True, "line": j["line"]}
+    if out.exists() and not getattr(opts, "overwrite", False):
+        msg = f"{out} exists and is not a complete glopro tracks file (not replaced: remove it or choose another output)"
+        return {"line": j["line"], "error": msg}
+    o = dataclasses.replace(opts, static_camera=j["poses"] is None, resume=partial_path(out).is_file())
+    log(f"line {j['line']}: {j['video']} -> {out}")
+    try:
+        return {**run_track(j["video"], out, j["intrinsics"], j["poses"], o, log=log), "line": j["line"]}
+    except GloProInterrupted:
+        raise
+    except GloProError as e:
+        return {"line": j["line"], "error": str(e)}
+
+
+def run_manifest(
+    manifest: Path,
+    out_dir: Path,
+    shard: str,
+    opts: TrackOptions,
+    log=lambda m: None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+) -> list[dict]:
+    """Run the manifest's jobs of shard i/n (``plan_manifest``, ``run_job``): one after the
+    other here, or on a Dask cluster (``scheduler`` address, or a local one of ``workers``
+    processes: tracking.cluster). Shards need no coordinator, so SLURM arrays or GNU parallel
+    split the work too.
+
+    A failed job is logged with its line number and the others go on; its result is
+    ``{"line", "error"}``, and the caller exits non-zero when any failed."""
+    manifest = Path(manifest)
+    jobs = plan_manifest(manifest, Path(out_dir), shard, opts)
+
+    def report(r: dict) -> dict:
+        if "error" in r:
+            log(f"error: {manifest}:line {r['line']}: {r['error']}")
+        return r
+
+    if scheduler is not None or workers is not None:
+        from .cluster import run_on_dask
+
+        return run_on_dask(jobs, opts, report, scheduler=scheduler, workers=workers, log=log)
+    return [report(run_job(j, opts, log)) for j in jobs]

@@ -76,6 +76,6 @@ def test_detect_rejects_an_unreadable_video(tmp_path, cache_env):
     assert r.returncode == 2 and "bad.mp4" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "o.json").exists()
     r = run_cli("detect", tmp_path / "missing.mp4", "-o", tmp_path / "o.json", env=cache_env)
-    assert r.returncode == 2 and "no such video" in r.stderr
+    assert r.returncode == 2 and "video not found" in r.stderr  # the one decoder's message (io.video.probe)
     r = run_cli("detect", bad, "-o", tmp_path / "o.json", "--tiles", "lots", env=cache_env)
     assert r.returncode == 2 and "--tiles" in r.stderr
