@@ -108,19 +108,12 @@ class Sequence3DPW:
         video = self.video_path()
         if video is None:
             raise GloProError(f"no imageFiles/{self.name} and no video.mp4 for the sequence", self.path)
-        cap = cv2.VideoCapture(str(video))
-        try:
-            wanted = set(int(i) for i in self.img_frame_ids)
-            k = 0
-            while True:
-                ok, img = cap.read()
-                if not ok:
-                    break
-                if k in wanted:
-                    yield k, img[..., ::-1]
-                k += 1
-        finally:
-            cap.release()
+        from .video import frames
+
+        wanted = set(int(i) for i in self.img_frame_ids)
+        for k, _t, img in frames(video):
+            if k in wanted:
+                yield k, img
 
 
 def _person_array(obj: dict, key: str, path: Path, shape_tail: tuple | None, n_frames: int | None) -> np.ndarray:
