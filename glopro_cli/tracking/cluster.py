@@ -4,6 +4,7 @@ runs it (skip done, resume partial), so the outputs are the same files."""
 
 from __future__ import annotations
 
+import re
 import sys
 from collections.abc import Callable
 
@@ -48,6 +49,8 @@ def run_on_dask(
     The workers must see the manifest's files at the same paths (a shared file system)."""
     if scheduler is not None and workers is not None:
         raise GloProError("give --scheduler (an existing cluster) or --workers (a local one), not both")
+    if scheduler is not None and not re.fullmatch(r"([a-z]+://)?(\[[0-9A-Fa-f:.]+\]|[^\s/:\[\]]+):\d+/?", scheduler):
+        raise GloProError(f"--scheduler expects an address such as tcp://HOST:8786, got {scheduler!r}")
     if workers is not None and workers < 1:
         raise GloProError(f"--workers must be at least 1, got {workers}")
     _quiet_dask(local=scheduler is None)
@@ -56,7 +59,7 @@ def run_on_dask(
     cluster = None
     try:
         if scheduler is not None:
-            client = Client(scheduler, timeout="30s")
+            client = Client(scheduler, timeout="10s")
         else:
             cluster = LocalCluster(
                 n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None, memory_limit=0

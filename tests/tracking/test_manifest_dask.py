@@ -101,3 +101,31 @@ def test_scheduler_or_workers_need_a_manifest_and_not_both(clip, short, tmp_path
     assert r.returncode == 2 and "--manifest" in r.stderr
     with pytest.raises(GloProError, match="not both"):
         run_on_dask([], TrackOptions(), lambda r: r, scheduler="tcp://127.0.0.1:1", workers=2)
+
+
+def test_jobs_run_on_an_existing_scheduler_by_its_address(tmp_path):
+    """--scheduler tcp://HOST:PORT: here a loopback cluster started by the test; a missing video
+    comes back as that job's error, through the same run_job as the sequential mode."""
+    from distributed import LocalCluster
+
+    jobs = [
+        {
+            "video": tmp_path / "missing.mp4",
+            "poses": None,
+            "intrinsics": tmp_path / "k.json",
+            "output": tmp_path / "o.h5",
+            "line": 7,
+        }
+    ]
+    seen = []
+
+    def report(r):
+        seen.append(r)
+        return r
+
+    with LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://", host="127.0.0.1", dashboard_address=None
+    ) as cl:
+        results = run_on_dask(jobs, TrackOptions(static_camera=True), report, scheduler=cl.scheduler_address)
+    assert len(results) == 1 and results[0]["line"] == 7 and "video not found" in results[0]["error"]
+    assert seen == results
