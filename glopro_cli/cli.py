@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Optional
 
 import typer
 from rich.console import Console
@@ -32,9 +31,7 @@ app.add_typer(models_app, name="models")
 
 _DEBUG = {"on": False}
 
-ModelOpt = typer.Option(
-    None, "--model", "-m", help="SMPL .pkl/.npz file (default: the shipped open body model)."
-)
+ModelOpt = typer.Option(None, "--model", "-m", help="SMPL .pkl/.npz file (default: the shipped open body model).")
 # file outputs: replaced by default (atomically, only when the run succeeds; an output that is an
 # input is always refused), see README "Outputs"
 OverwriteOpt = typer.Option(
@@ -62,7 +59,7 @@ def _device(value: str) -> str:
         raise typer.BadParameter(str(e)) from None
 
 
-def _body_model_file(path: Optional[Path]) -> Path:
+def _body_model_file(path: Path | None) -> Path:
     from .body.model import default_model_path
 
     return path if path is not None else default_model_path()
@@ -87,7 +84,7 @@ def _root(
 
 @body_app.command("info")
 def body_info(
-    model: Optional[Path] = ModelOpt,
+    model: Path | None = ModelOpt,
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ):
     """Vertices, faces, joints, shape coefficients and sha256 of a body model."""
@@ -105,7 +102,7 @@ def body_info(
 def body_pose(
     state: Path = typer.Argument(..., help="State JSON: betas, body_pose (23x4 xyzw), global_orient, transl."),
     out: Path = typer.Option(..., "--out", "-o", help="Output PLY (camera coordinates, metres)."),
-    model: Optional[Path] = ModelOpt,
+    model: Path | None = ModelOpt,
     overwrite: bool = OverwriteOpt,
 ):
     """Pose the body model at a state and write the mesh as PLY."""
@@ -123,7 +120,7 @@ def body_pose(
     err.print(f"wrote {out} ({verts.shape[0]} vertices)")
 
 
-def _resolution(value: Optional[str]) -> Optional[tuple[int, int]]:
+def _resolution(value: str | None) -> tuple[int, int] | None:
     if value is None:
         return None
     try:
@@ -142,13 +139,15 @@ def synth(
     frames: int = typer.Option(300, "--frames", min=2, help="Frames per sequence (30 fps)."),
     persons: int = typer.Option(2, "--persons", min=1, max=6, help="People per sequence."),
     camera: Camera = typer.Option(Camera.mixed, "--camera", help="Camera rig (mixed: drawn per sequence)."),
-    resolution: Optional[str] = typer.Option(None, "--resolution", help="WxH, e.g. 640x480 (default: drawn per sequence)."),
+    resolution: str | None = typer.Option(None, "--resolution", help="WxH, e.g. 640x480 (default: drawn per sequence)."),
     split: str = typer.Option("train", "--split", help="3DPW split folder under sequenceFiles/."),
     seed: int = typer.Option(0, "--seed", help="Random seed: the same seed gives identical files."),
     occluders: int = typer.Option(1, "--occluders", min=0, help="Moving occluders per sequence."),
     prefix: str = typer.Option("synth", "--prefix", help="Sequence names are PREFIX_000, PREFIX_001, ..."),
     no_images: bool = typer.Option(False, "--no-images", help="Skip imageFiles/ (frames stay in video.mp4)."),
-    overwrite: bool = typer.Option(False, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."
+    ),
 ):
     """Generate synthetic sequences in the 3DPW layout, with video.mp4, a TUM trajectory and
     intrinsics.json per sequence. One sequence is written flat into OUT; several go to OUT/NAME/."""
@@ -159,14 +158,23 @@ def synth(
     from .synth.scene import SynthConfig, make_sequence
 
     cfg = SynthConfig(
-        sequences=sequences, frames=frames, persons=persons, camera=camera.value, resolution=_resolution(resolution),
-        split=split, seed=seed, images=not no_images, occluders=occluders, prefix=prefix,
-    )  # fmt: skip
+        sequences=sequences,
+        frames=frames,
+        persons=persons,
+        camera=camera.value,
+        resolution=_resolution(resolution),
+        split=split,
+        seed=seed,
+        images=not no_images,
+        occluders=occluders,
+        prefix=prefix,
+    )
     model = load_body_model()
     summaries = []
-    with claim_output(out, [], overwrite, folder=True), Progress(
-        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err
-    ) as bar:
+    with (
+        claim_output(out, [], overwrite, folder=True),
+        Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(), console=err) as bar,
+    ):
         task = bar.add_task("rendering", total=sequences * frames)
         for i in range(sequences):
             bar.update(task, description=f"{prefix}_{i:03d}")
@@ -178,17 +186,20 @@ def synth(
 @app.command("train")
 def train_cmd(
     config: Path = typer.Option(Path("configs/default.toml"), "--config", "-c", help="Training config (TOML)."),
-    stage: Optional[Stage] = typer.Option(None, "--stage", help="The training stage (overrides the config)."),
+    stage: Stage | None = typer.Option(None, "--stage", help="The training stage (overrides the config)."),
     dataset: Dataset = typer.Option(Dataset.synth, "--dataset", help="3DPW or the synthetic data (the layout is the same)."),
-    root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
-    prepare: Optional[Prepare] = typer.Option(None, "--prepare", help="Only build a cache: landmarks, detector or gt observations, or crops (hmr)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a config key, e.g. --set epochs=2 or --set model.motion.history=8 (repeatable)."),
+    root: Path | None = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
+    prepare: Prepare | None = typer.Option(
+        None, "--prepare", help="Only build a cache: landmarks, detector or gt observations, or crops (hmr)."
+    ),
+    set_: list[str] = typer.Option(
+        [], "--set", help="Override a config key, e.g. --set epochs=2 or --set model.motion.history=8 (repeatable)."
+    ),
     print_config: bool = typer.Option(False, "--print-config", help="Print the resolved config as JSON on stdout and exit."),
 ):
     """Train GloPro's models stage by stage (checkpoints, CSV log, resume with --set resume=true)."""
-    from .train.trainer import TrainConfig, train
-
     from .config import parse_overrides
+    from .train.trainer import TrainConfig, run_training
 
     overrides = parse_overrides(set_)
     if stage:
@@ -202,30 +213,12 @@ def train_cmd(
         typer.echo(json.dumps(cfg.to_dict()))
         return
     if prepare:
-        from .data.caches import ensure_crops, ensure_observations
+        from .train.trainer import prepare_caches
 
-        splits = (cfg.train_split, cfg.val_split)
-        with _progress() as bar:
-            if prepare is Prepare.crops:
-                ensure_crops(cfg.data_root, splits, cfg.model.image.crop_size, cfg.observations, progress=_bar_progress(bar))
-            else:
-                ensure_observations(cfg.data_root, splits, prepare.value, seed=cfg.seed, progress=_bar_progress(bar))
+        with _LazyBar() as bar:
+            prepare_caches(cfg, prepare.value, progress=bar.tasks)
         return
-    import contextlib
-    import os
-
-    from .io.outputs import claim_output
-
-    # the checkpoint is never one of its inputs, and one run writes it; only rank 0 writes outputs
-    rank0 = os.environ.get("RANK", "0") == "0"
-    inputs = [config] + [p for p in (cfg.init, cfg.init_motion) if p]
-    if rank0:
-        try:
-            Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
-        except OSError as e:
-            raise GloProError(f"cannot make the output folder: {e.strerror}", Path(cfg.out).parent) from None
-    with claim_output(Path(cfg.out), inputs) if rank0 else contextlib.nullcontext():
-        path = train(cfg, log=lambda m: err.print(m, highlight=False))
+    path = run_training(cfg, config, log=lambda m: err.print(m, highlight=False))
     typer.echo(json.dumps({"checkpoint": str(path), "stage": cfg.stage}))
 
 
@@ -278,11 +271,13 @@ def _progress():
 
 @app.command("detect")
 def detect(
-    video: Path = typer.Argument(..., help="Input video (anything OpenCV reads)."),
+    video: Path = typer.Argument(..., help="Input video (anything FFmpeg reads)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output detections JSON."),
     every: int = typer.Option(1, "--every", min=1, help="Process every N-th frame (others are absent from the JSON)."),
     max_people: int = typer.Option(8, "--max-people", min=1, help="At most this many people per frame."),
-    tiles: str = typer.Option("auto", "--tiles", callback=_tiles, help="Detector tiling: auto, off, or N (tiles down to N pixels, for small people)."),
+    tiles: str = typer.Option(
+        "auto", "--tiles", callback=_tiles, help="Detector tiling: auto, off, or N (tiles down to N pixels, for small people)."
+    ),
     overwrite: bool = OverwriteOpt,
 ):
     """Person boxes and 33 BlazePose keypoints with covariances per frame, as a detections JSON."""
@@ -291,9 +286,15 @@ def detect(
 
     with claim_output(out, [video], overwrite), _progress() as bar:
         task = bar.add_task(f"detect {video.name}", total=None)
-        summary = detect_video(video, out, every=every, max_people=max_people, tiles=tiles,
-                               start=lambda n: bar.update(task, total=n or None),
-                               advance=lambda n: bar.advance(task, n))  # fmt: skip
+        summary = detect_video(
+            video,
+            out,
+            every=every,
+            max_people=max_people,
+            tiles=tiles,
+            start=lambda n: bar.update(task, total=n or None),
+            advance=lambda n: bar.advance(task, n),
+        )
     err.print(f"wrote {out} ({summary['processed']} frames, {summary['detections']} detections)")
 
 
@@ -321,11 +322,13 @@ def models_list(as_json: bool = typer.Option(False, "--json", help="Print JSON i
         typer.echo(f"{r['name']:28s} {r['size']:>10d} bytes  {state:16s} {r['path']}")
 
 
-export_app = typer.Typer(help="Export a tracks file: PLY meshes, smplx-ready NPZ, BVH, glTF, a Rerun recording.", no_args_is_help=True)
+export_app = typer.Typer(
+    help="Export a tracks file: PLY meshes, smplx-ready NPZ, BVH, glTF, a Rerun recording.", no_args_is_help=True
+)
 app.add_typer(export_app, name="export")
 
 
-def _frames_range(value: Optional[str]) -> Optional[tuple[int, int]]:
+def _frames_range(value: str | None) -> tuple[int, int] | None:
     if value is None:
         return None
     try:
@@ -350,8 +353,14 @@ class _LazyProgress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
         if self.bar is None:
-            self.bar = Progress(TextColumn(self.label), BarColumn(), MofNCompleteColumn(),
-                                TextColumn("{task.fields[rate]}"), TimeRemainingColumn(), console=err)  # fmt: skip
+            self.bar = Progress(
+                TextColumn(self.label),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]}"),
+                TimeRemainingColumn(),
+                console=err,
+            )
             self.bar.start()
             self.task = self.bar.add_task(self.label, total=n or None, rate="")
             self.t0 = (time.perf_counter(), k)
@@ -366,51 +375,85 @@ class _LazyProgress:
 
 @app.command("track")
 def track_cmd(
-    video: Optional[Path] = typer.Argument(None, help="Input video (any format OpenCV reads)."),
-    poses: Optional[Path] = typer.Option(None, "--poses", help="Camera trajectory, TUM format (T_WC)."),
-    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="Intrinsics JSON or a 3x3 matrix text file."),
-    manifest: Optional[Path] = typer.Option(None, "--manifest", help="CSV of video,poses,intrinsics,output jobs (instead of VIDEO)."),
+    video: Path | None = typer.Argument(None, help="Input video (any format FFmpeg reads)."),
+    poses: Path | None = typer.Option(None, "--poses", help="Camera trajectory, TUM format (T_WC)."),
+    intrinsics: Path | None = typer.Option(None, "--intrinsics", help="Intrinsics JSON or a 3x3 matrix text file."),
+    manifest: Path | None = typer.Option(
+        None, "--manifest", help="CSV of video,poses,intrinsics,output jobs (instead of VIDEO)."
+    ),
     out_dir: Path = typer.Option(Path("."), "--out-dir", help="With --manifest: folder for relative outputs."),
-    shard: str = typer.Option("0/1", "--shard", help="With --manifest: run rows i, i+n, ... (i/n); finished outputs are skipped."),
+    shard: str = typer.Option(
+        "0/1", "--shard", help="With --manifest: run rows i, i+n, ... (i/n); finished outputs are skipped."
+    ),
+    scheduler: str | None = typer.Option(
+        None, "--scheduler", help="With --manifest: run the jobs on this Dask scheduler (tcp://HOST:8786)."
+    ),
+    workers: int | None = typer.Option(
+        None, "--workers", min=1, help="With --manifest: run the jobs on a local Dask cluster of N processes."
+    ),
     out: Path = typer.Option(Path("tracks.h5"), "--out", "-o", help="Output tracks file (HDF5)."),
     image_model: ImageModel = typer.Option(ImageModel.lift, "--image-model", help="lift (2D keypoints) or hmr (RGB crops)."),
-    weights: Optional[Path] = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_<image-model>.pt)."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model", help="SMPL .pkl/.npz (default: the open model)."),
+    weights: Path | None = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_<image-model>.pt)."),
+    body_model: Path | None = typer.Option(None, "--body-model", help="SMPL .pkl/.npz (default: the open model)."),
     device: str = typer.Option("cpu", "--device", callback=_device, help="cpu, cuda or cuda:N."),
-    fps: Optional[float] = typer.Option(None, "--fps", help="Frame rate (default: the container's)."),
-    start_time: Optional[float] = typer.Option(None, "--start-time", help="Timestamp of frame 0 in the trajectory's clock (default: its first pose)."),
+    fps: float | None = typer.Option(
+        None, "--fps", help="Fixed frame rate: frame k at start + k/fps (default: the container's timestamps)."
+    ),
+    start_time: float | None = typer.Option(
+        None, "--start-time", help="Timestamp of frame 0 in the trajectory's clock (default: its first pose)."
+    ),
     time_offset: float = typer.Option(0.0, "--time-offset", help="Seconds added to every frame timestamp."),
     pose_tolerance: float = typer.Option(0.05, "--pose-tolerance", help="Seconds a frame may lie outside the trajectory."),
     static_camera: bool = typer.Option(False, "--static-camera", help="No trajectory: the camera is fixed (T_WC = I)."),
-    detections: Optional[Path] = typer.Option(None, "--detections", help="Detections JSON (skips the detector)."),
-    tiles: str = typer.Option("auto", "--tiles", callback=_tiles, help="Detector tiling: auto, off, or N (tiles down to N pixels, for small people)."),
+    detections: Path | None = typer.Option(None, "--detections", help="Detections JSON (skips the detector)."),
+    tiles: str = typer.Option(
+        "auto", "--tiles", callback=_tiles, help="Detector tiling: auto, off, or N (tiles down to N pixels, for small people)."
+    ),
     max_people: int = typer.Option(8, "--max-people", min=1, help="Most people per frame."),
-    max_age: Optional[int] = typer.Option(None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."),
+    max_age: int | None = typer.Option(
+        None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
     overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
-    rrd: Optional[Path] = typer.Option(None, "--rrd", help="Also write a Rerun recording of the finished tracks (as glopro export rrd --video VIDEO)."),
+    rrd: Path | None = typer.Option(
+        None, "--rrd", help="Also write a Rerun recording of the finished tracks (as glopro export rrd --video VIDEO)."
+    ),
 ):
     """Track every person in VIDEO causally and write their body-state Gaussians (HDF5)."""
     from .tracking.run import TrackOptions, run_manifest, run_track
 
     opts = TrackOptions(
-        image_model=image_model.value, weights=str(weights) if weights else None,
-        body_model=str(body_model) if body_model else None, device=device, fps=fps, start_time=start_time,
-        time_offset=time_offset, pose_tolerance=pose_tolerance, static_camera=static_camera,
-        detections=str(detections) if detections else None, tiles=tiles, max_people=max_people,
-        max_age=max_age, resume=resume, overwrite=overwrite,
-    )  # fmt: skip
+        image_model=image_model.value,
+        weights=str(weights) if weights else None,
+        body_model=str(body_model) if body_model else None,
+        device=device,
+        fps=fps,
+        start_time=start_time,
+        time_offset=time_offset,
+        pose_tolerance=pose_tolerance,
+        static_camera=static_camera,
+        detections=str(detections) if detections else None,
+        tiles=tiles,
+        max_people=max_people,
+        max_age=max_age,
+        resume=resume,
+        overwrite=overwrite,
+    )
     if manifest is not None and rrd is not None:
         raise typer.BadParameter("one recording per video: run glopro export rrd on each output", param_hint="--rrd")
     if manifest is not None:
-        results = run_manifest(manifest, out_dir, shard, opts, log=lambda m: err.print(m, highlight=False))
+        results = run_manifest(
+            manifest, out_dir, shard, opts, log=lambda m: err.print(m, highlight=False), scheduler=scheduler, workers=workers
+        )
         if as_json:
             typer.echo(json.dumps(results))
         failed = [str(r["line"]) for r in results if "error" in r]
         if failed:
             raise GloProError(f"{len(failed)} of {len(results)} rows failed (line {', '.join(failed)})", manifest)
         return
+    if scheduler is not None or workers is not None:
+        raise typer.BadParameter("--scheduler and --workers run the jobs of a --manifest")
     if video is None or intrinsics is None:
         raise typer.BadParameter("give VIDEO and --intrinsics (or --manifest)")
     if rrd is not None:  # refused before tracking, not after it
@@ -419,12 +462,12 @@ def track_cmd(
         check_output(rrd, [video, poses, intrinsics, detections, out], overwrite)
     bar = _LazyProgress("tracking")
     try:
-        summary = run_track(video, out, intrinsics, poses, opts, progress=bar.update,
-                            log=lambda m: err.print(m, highlight=False))  # fmt: skip
+        summary = run_track(video, out, intrinsics, poses, opts, progress=bar.update, log=lambda m: err.print(m, highlight=False))
     finally:
         bar.stop()
-    err.print(f"wrote {out}: {summary['tracks']} tracks over {summary['frames']} frames "
-              f"({summary['fps']} frames/s)", highlight=False)  # fmt: skip
+    err.print(
+        f"wrote {out}: {summary['tracks']} tracks over {summary['frames']} frames ({summary['fps']} frames/s)", highlight=False
+    )
     if rrd is not None:  # from the finished file, exactly as glopro export rrd
         from .io.export_rrd import export_rrd_file
 
@@ -438,12 +481,14 @@ def track_cmd(
 def export_ply_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5) from glopro track."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder."),
-    frames: Optional[str] = typer.Option(None, "--frames", help="START:END frame range (END excluded)."),
-    tracks: Optional[str] = typer.Option(None, "--tracks", help="Comma-separated track ids."),
+    frames: str | None = typer.Option(None, "--frames", help="START:END frame range (END excluded)."),
+    tracks: str | None = typer.Option(None, "--tracks", help="Comma-separated track ids."),
     frame: Frame = typer.Option(Frame.camera, "--frame", help="Camera or world coordinates."),
-    vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the colour scale in metres (default: 99th percentile)."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
-    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (meshes of the same names are replaced)."),
+    vmax: float | None = typer.Option(None, "--vmax", help="Top of the colour scale in metres (default: 99th percentile)."),
+    body_model: Path | None = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    overwrite: bool = typer.Option(
+        True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (meshes of the same names are replaced)."
+    ),
 ):
     """One PLY per track and frame, vertices coloured by their positional standard deviation."""
     from .body.model import load_body_model
@@ -479,7 +524,7 @@ def export_npz_cmd(
     err.print(f"wrote {n} tracks to {out}")
 
 
-def _export_animation(kind: str, tracks_file: Path, out: Path, frame: Frame, body_model: Optional[Path], overwrite: bool) -> None:
+def _export_animation(kind: str, tracks_file: Path, out: Path, frame: Frame, body_model: Path | None, overwrite: bool) -> None:
     from .body.model import load_body_model
     from .io.hdf5_tracks import read_tracks
     from .io.outputs import claim_output
@@ -500,8 +545,10 @@ def export_bvh_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (track<id>.bvh)."),
     frame: Frame = typer.Option(Frame.world, "--frame", help="World (root path in W) or camera coordinates."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
-    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."),
+    body_model: Path | None = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    overwrite: bool = typer.Option(
+        True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."
+    ),
 ):
     """One BVH skeleton animation per track: metres, degrees, one frame per video frame."""
     _export_animation("bvh", tracks_file, out, frame, body_model, overwrite)
@@ -512,8 +559,10 @@ def export_gltf_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (track<id>.glb)."),
     frame: Frame = typer.Option(Frame.world, "--frame", help="World or camera coordinates."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
-    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."),
+    body_model: Path | None = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    overwrite: bool = typer.Option(
+        True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (files of the same names are replaced)."
+    ),
 ):
     """One skinned, animated body mesh per track (.glb for Blender, three.js, ...)."""
     _export_animation("gltf", tracks_file, out, frame, body_model, overwrite)
@@ -523,9 +572,11 @@ def export_gltf_cmd(
 def export_rrd_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output Rerun recording (.rrd); open it with `rerun run.rrd`."),
-    video: Optional[Path] = typer.Option(None, "--video", help="The tracked video: its frames are shown in the camera frustum."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
-    vmax: Optional[float] = typer.Option(None, "--vmax", help="Top of the mesh colour scale in metres (default: 0.10, as glopro render)."),
+    video: Path | None = typer.Option(None, "--video", help="The tracked video: its frames are shown in the camera frustum."),
+    body_model: Path | None = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
+    vmax: float | None = typer.Option(
+        None, "--vmax", help="Top of the mesh colour scale in metres (default: 0.10, as glopro render)."
+    ),
     overwrite: bool = OverwriteOpt,
 ):
     """A Rerun recording (camera, video, meshes by std, joints with 1-σ ellipsoids) to open with `rerun`."""
@@ -541,7 +592,7 @@ def render_cmd(
     video: Path = typer.Argument(..., help="The video the tracks came from."),
     out: Path = typer.Option(Path("overlay.mp4"), "--out", "-o", help="Output video."),
     vmax: float = typer.Option(0.1, "--vmax", help="Top of the uncertainty colour scale (m)."),
-    body_model: Optional[Path] = typer.Option(None, "--body-model"),
+    body_model: Path | None = typer.Option(None, "--body-model"),
     overwrite: bool = OverwriteOpt,
 ):
     """Draw the tracked meshes over the video, coloured by uncertainty, with track ids."""
@@ -555,25 +606,39 @@ def render_cmd(
     data = read_tracks(tracks_file)  # before the progress bar: a refused file stays one line
     with claim_output(out, [tracks_file, video, _body_model_file(body_model)], overwrite), Progress(console=err) as bar:
         task = bar.add_task("rendering", total=None)
-        n = render_overlay(data, load_body_model(body_model), video, out,
-                           vmax=vmax, progress=lambda k, total: bar.update(task, completed=k, total=total or None))  # fmt: skip
+        n = render_overlay(
+            data,
+            load_body_model(body_model),
+            video,
+            out,
+            vmax=vmax,
+            progress=lambda k, total: bar.update(task, completed=k, total=total or None),
+        )
     err.print(f"wrote {out} ({n} frames)")
 
 
 @app.command("eval")
 def eval_cmd(
     dataset: Dataset = typer.Option(Dataset.synth, "--dataset", help="3DPW or the synthetic data (one loader for both)."),
-    root: Optional[Path] = typer.Option(None, "--root", help="Dataset root (3DPW layout)."),
+    root: Path | None = typer.Option(None, "--root", help="Dataset root (3DPW layout)."),
     split: str = typer.Option("test", "--split", help="Split under sequenceFiles/."),
-    boxes: Boxes = typer.Option(Boxes.gt, "--boxes", help="gt: each GT person localised from poses2d, landmarks measured by BlazePose; detector: the full tracker."),
+    boxes: Boxes = typer.Option(
+        Boxes.gt,
+        "--boxes",
+        help="gt: each GT person localised from poses2d, landmarks measured by BlazePose; detector: the full tracker.",
+    ),
     image_model: ImageModel = typer.Option(ImageModel.lift, "--image-model", help="lift (2D keypoints) or hmr (RGB crops)."),
     variant: EvalVariant = typer.Option(EvalVariant.all, "--variant", help="A variant, or all (with the box baseline)."),
-    weights_dir_: Optional[Path] = typer.Option(None, "--weights-dir", help="Folder with glopro_<model>[_<variant>].pt."),
-    smpl_dir: Optional[Path] = typer.Option(None, "--smpl-dir", help="Folder with SMPL_{MALE,FEMALE,NEUTRAL}.pkl: real 3DPW's GT meshes by gender."),
-    tracks: Optional[Path] = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
-    gt: Optional[Path] = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
+    weights_dir_: Path | None = typer.Option(None, "--weights-dir", help="Folder with glopro_<model>[_<variant>].pt."),
+    smpl_dir: Path | None = typer.Option(
+        None, "--smpl-dir", help="Folder with SMPL_{MALE,FEMALE,NEUTRAL}.pkl: real 3DPW's GT meshes by gender."
+    ),
+    tracks: Path | None = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
+    gt: Path | None = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
-    overwrite: bool = typer.Option(True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."),
+    overwrite: bool = typer.Option(
+        True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."
+    ),
 ):
     """Run the causal tracker on a benchmark (or evaluate a tracks file) and write CSV/Markdown/PNG reports."""
     from .eval.report import write_reports
@@ -582,8 +647,20 @@ def eval_cmd(
 
     bar = _LazyBar()  # appears at the first progress: an error before any work stays one line
     with claim_output(out, [root, tracks, gt, weights_dir_, smpl_dir], overwrite, folder=True), bar:
-        rows = run_evaluation(out, root, split, boxes.value, image_model.value, variant.value, weights_dir_, smpl_dir,
-                              tracks, gt, step=bar.step, cache_progress=bar.tasks)  # fmt: skip
+        rows = run_evaluation(
+            out,
+            root,
+            split,
+            boxes.value,
+            image_model.value,
+            variant.value,
+            weights_dir_,
+            smpl_dir,
+            tracks,
+            gt,
+            step=bar.step,
+            cache_progress=bar.tasks,
+        )
         if not rows:
             raise GloProError("nothing was evaluated (no person with enough frames)")
         summary = write_reports(rows, out)
@@ -593,8 +670,10 @@ def eval_cmd(
 
 @app.command("bench")
 def bench_cmd(
-    weights: Optional[Path] = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_lift.pt)."),
-    video: Optional[Path] = typer.Option(None, "--video", help="Video with traj.txt and intrinsics.json beside it (default: the demo)."),
+    weights: Path | None = typer.Option(None, "--weights", help="GloPro checkpoint (default: weights/glopro_lift.pt)."),
+    video: Path | None = typer.Option(
+        None, "--video", help="Video with traj.txt and intrinsics.json beside it (default: the demo)."
+    ),
     samples: int = typer.Option(4096, "--samples", help="Samples of the sampling baseline."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON on stdout."),
 ):

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import tomllib
 import typing
 from pathlib import Path
-
-import tomllib
 
 from .errors import GloProError
 

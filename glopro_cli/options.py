@@ -3,54 +3,54 @@ shows and checks their values), free-form values (tiles, device) through one par
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 from .errors import GloProError
 
 
-class ImageModel(str, Enum):
+class ImageModel(StrEnum):
     lift = "lift"  # 2D keypoints with covariances -> ξ_I
     hmr = "hmr"  # RGB crops -> ξ_I
 
 
-class Variant(str, Enum):
+class Variant(StrEnum):
     full = "full"
     no_world = "no-world"
     no_cov = "no-cov"
 
 
-class EvalVariant(str, Enum):
+class EvalVariant(StrEnum):
     full = "full"
     no_world = "no-world"
     no_cov = "no-cov"
     all = "all"  # every variant and the box baseline
 
 
-class Dataset(str, Enum):
+class Dataset(StrEnum):
     synth = "synth"
     threedpw = "3dpw"
 
 
-class Boxes(str, Enum):
+class Boxes(StrEnum):
     gt = "gt"  # each GT person localised from poses2d, landmarks measured by BlazePose
     detector = "detector"  # the full pipeline: detector + tracker
 
 
-class Stage(str, Enum):
+class Stage(StrEnum):
     image = "image"
     motion = "motion"
     fusion = "fusion"
     end2end = "end2end"
 
 
-class Prepare(str, Enum):
+class Prepare(StrEnum):
     landmarks = "landmarks"
     detector = "detector"
     gt = "gt"
     crops = "crops"
 
 
-class Camera(str, Enum):
+class Camera(StrEnum):
     static = "static"
     follow = "follow"
     orbit = "orbit"
@@ -58,7 +58,7 @@ class Camera(str, Enum):
     mixed = "mixed"
 
 
-class Frame(str, Enum):
+class Frame(StrEnum):
     camera = "camera"
     world = "world"
 

@@ -21,8 +21,18 @@ def _one_line(r, *needles):
 def test_track_takes_a_tile_size_or_off(tiles, clip, tmp_path):
     """`--tiles 512` used to reach the detector as a string and be refused there."""
     out = tmp_path / "t.h5"
-    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                "--tiles", tiles, "-o", out)  # fmt: skip
+    r = run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--tiles",
+        tiles,
+        "-o",
+        out,
+    )
     assert r.returncode == 0, r.stderr
     with h5py.File(out) as f:
         assert json.loads(f.attrs["config"])["track"]["tiles"] == (int(tiles) if tiles.isdigit() else tiles)

@@ -68,10 +68,15 @@ def track_animation(body: BodyModel, tr: TrackRows, timestamps: np.ndarray, fram
     local = local / local.norm(dim=-1, keepdim=True)
     fi = np.asarray(tr.frame_index)
     return Animation(
-        frame_index=fi, times=np.asarray(timestamps, np.float64)[fi], observed=np.asarray(tr.observed, bool),
-        offsets=offsets.numpy(), local=local.numpy(), root_position=r_root.numpy(), betas=st.betas.numpy(),
+        frame_index=fi,
+        times=np.asarray(timestamps, np.float64)[fi],
+        observed=np.asarray(tr.observed, bool),
+        offsets=offsets.numpy(),
+        local=local.numpy(),
+        root_position=r_root.numpy(),
+        betas=st.betas.numpy(),
         parents=np.asarray(body.parents[:N_SMPL_JOINTS], np.int64),
-    )  # fmt: skip
+    )
 
 
 def check_contiguous(tid: int, frame_index: np.ndarray) -> None:

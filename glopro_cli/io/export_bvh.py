@@ -75,10 +75,15 @@ def bvh_text(anim: Animation, fps: float, frame: str) -> str:
     rot = euler_degrees(anim.local)  # (T,24,3)
     hierarchy, order = _hierarchy(anim, rest)
     motion = np.concatenate([pos, rot], -1)[:, order].reshape(len(anim.frame_index), -1)
-    lines = ["HIERARCHY", *hierarchy, "MOTION", f"Frames: {len(motion)}",
-             f"Frame Time: {1.0 / fps:.9f} s; lengths in metres, angles in degrees, {frame} frame; "
-             f"position channels replace OFFSET; frame 1 is video frame {int(anim.frame_index[0])} "
-             f"at t = {anim.times[0]:.6f} s"]  # fmt: skip
+    lines = [
+        "HIERARCHY",
+        *hierarchy,
+        "MOTION",
+        f"Frames: {len(motion)}",
+        f"Frame Time: {1.0 / fps:.9f} s; lengths in metres, angles in degrees, {frame} frame; "
+        f"position channels replace OFFSET; frame 1 is video frame {int(anim.frame_index[0])} "
+        f"at t = {anim.times[0]:.6f} s",
+    ]
     lines += [" ".join(f"{v:.6f}" for v in row) for row in motion]
     return "\n".join(lines) + "\n"
 

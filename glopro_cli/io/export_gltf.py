@@ -43,8 +43,9 @@ class _Blob:
 
     def add(self, array: np.ndarray, kind: str, target: int | None = None, minmax: bool = False) -> int:
         array = np.ascontiguousarray(array)
-        ctype = {np.dtype(np.float32): gl.FLOAT, np.dtype(np.uint16): gl.UNSIGNED_SHORT,
-                 np.dtype(np.uint32): gl.UNSIGNED_INT}[array.dtype]  # fmt: skip
+        ctype = {np.dtype(np.float32): gl.FLOAT, np.dtype(np.uint16): gl.UNSIGNED_SHORT, np.dtype(np.uint32): gl.UNSIGNED_INT}[
+            array.dtype
+        ]
         while len(self.data) % 4:
             self.data.append(0)
         self.views.append(gl.BufferView(buffer=0, byteOffset=len(self.data), byteLength=array.nbytes, target=target))
@@ -106,14 +107,23 @@ def gltf_of(anim: Animation, body: BodyModel, t0: float, name: str) -> gl.GLTF2:
     prim.attributes.JOINTS_0 = blob.add(joints, "VEC4", gl.ARRAY_BUFFER)
     prim.attributes.WEIGHTS_0 = blob.add(weights, "VEC4", gl.ARRAY_BUFFER)
     n_betas = body.shapedirs.shape[-1]
-    prim.targets = [{"POSITION": blob.add(targets[:, :, b].astype(np.float32), "VEC3", gl.ARRAY_BUFFER, minmax=True)}
-                    for b in range(n_betas)]  # fmt: skip
-    mesh = gl.Mesh(name=name, primitives=[prim], weights=beta_med.astype(float).tolist(),
-                   extras={"targetNames": [f"beta{b}" for b in range(n_betas)]})  # fmt: skip
+    prim.targets = [
+        {"POSITION": blob.add(targets[:, :, b].astype(np.float32), "VEC3", gl.ARRAY_BUFFER, minmax=True)} for b in range(n_betas)
+    ]
+    mesh = gl.Mesh(
+        name=name,
+        primitives=[prim],
+        weights=beta_med.astype(float).tolist(),
+        extras={"targetNames": [f"beta{b}" for b in range(n_betas)]},
+    )
     ibm = np.tile(np.eye(4, dtype=np.float32), (N_SMPL_JOINTS, 1, 1))
     ibm[:, :3, 3] = -J_rest
-    skin = gl.Skin(name=name, joints=list(range(N_SMPL_JOINTS)), skeleton=0,
-                   inverseBindMatrices=blob.add(ibm.transpose(0, 2, 1).reshape(-1, 16), "MAT4"))  # column-major  # fmt: skip
+    skin = gl.Skin(
+        name=name,
+        joints=list(range(N_SMPL_JOINTS)),
+        skeleton=0,
+        inverseBindMatrices=blob.add(ibm.transpose(0, 2, 1).reshape(-1, 16), "MAT4"),
+    )  # column-major
     nodes = []
     for j in range(N_SMPL_JOINTS):
         rest_t = J_rest[j] - (J_rest[anim.parents[j]] if j else 0)
@@ -134,12 +144,24 @@ def gltf_of(anim: Animation, body: BodyModel, t0: float, name: str) -> gl.GLTF2:
     )
     doc = gl.GLTF2(
         asset=gl.Asset(generator="glopro export gltf", version="2.0"),
-        scene=0, scenes=[gl.Scene(nodes=[0, N_SMPL_JOINTS])], nodes=nodes, meshes=[mesh], skins=[skin],
-        materials=[gl.Material(name="body", pbrMetallicRoughness=gl.PbrMetallicRoughness(
-            baseColorFactor=[0.72, 0.74, 0.78, 1.0], metallicFactor=0.0, roughnessFactor=0.8))],
+        scene=0,
+        scenes=[gl.Scene(nodes=[0, N_SMPL_JOINTS])],
+        nodes=nodes,
+        meshes=[mesh],
+        skins=[skin],
+        materials=[
+            gl.Material(
+                name="body",
+                pbrMetallicRoughness=gl.PbrMetallicRoughness(
+                    baseColorFactor=[0.72, 0.74, 0.78, 1.0], metallicFactor=0.0, roughnessFactor=0.8
+                ),
+            )
+        ],
         animations=[gl.Animation(name=name, samplers=samplers, channels=channels)],
-        accessors=blob.accessors, bufferViews=blob.views, buffers=[gl.Buffer(byteLength=len(blob.data))],
-    )  # fmt: skip
+        accessors=blob.accessors,
+        bufferViews=blob.views,
+        buffers=[gl.Buffer(byteLength=len(blob.data))],
+    )
     doc.set_binary_blob(bytes(blob.data))
     return doc
 

@@ -49,14 +49,17 @@ def blueprint(eye: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None):
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="world", name="world (W)", eye_controls=controls),
-            rrb.Vertical(rrb.Spatial2DView(origin="world/camera/image", name="camera"),
-                         rrb.TimeSeriesView(origin="tracks", name="observed (1) / predicted (0)"),
-                         rrb.TextDocumentView(origin="about", name="about"), row_shares=[3, 2, 2]),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="world/camera/image", name="camera"),
+                rrb.TimeSeriesView(origin="tracks", name="observed (1) / predicted (0)"),
+                rrb.TextDocumentView(origin="about", name="about"),
+                row_shares=[3, 2, 2],
+            ),
             column_shares=[3, 1],
         ),
         rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=True,
-    )  # fmt: skip
+    )
 
 
 def track_color(tid: int) -> tuple[int, int, int]:
@@ -158,9 +161,16 @@ def log_recording(rec: rr.RecordingStream, data: dict, body: BodyModel, video: P
     valid = np.isfinite(T_WC).all((1, 2))
     if valid.any():
         rec.log("world/camera_path", rr.LineStrips3D([T_WC[valid, :3, 3]], colors=[(255, 255, 255)], radii=[0.005]), static=True)
-    rec.log("world/camera/image", rr.Pinhole(
-        image_from_camera=np.array([[K["fx"], 0, K["cx"]], [0, K["fy"], K["cy"]], [0, 0, 1]]), resolution=list(size),
-        camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.5), static=True)  # fmt: skip
+    rec.log(
+        "world/camera/image",
+        rr.Pinhole(
+            image_from_camera=np.array([[K["fx"], 0, K["cx"]], [0, K["fy"], K["cy"]], [0, 0, 1]]),
+            resolution=list(size),
+            camera_xyz=rr.ViewCoordinates.RDF,
+            image_plane_distance=0.5,
+        ),
+        static=True,
+    )
     for k in range(len(ts)):
         at(k)
         if valid[k]:
@@ -195,8 +205,17 @@ def log_recording(rec: rr.RecordingStream, data: dict, body: BodyModel, video: P
             labels = [f"track {tid} ({'observed' if observed else 'predicted'})"] + [""] * (len(J[r]) - 1)
             rec.log(f"{base}/joints", rr.Points3D(J[r], colors=[rgb], radii=[0.012], labels=labels, show_labels=True))
             half, q = ellipsoids(C[r])
-            rec.log(f"{base}/sigma", rr.Ellipsoids3D(centers=J[r], half_sizes=half, quaternions=q, colors=[(*rgb, 120)],
-                                                      line_radii=[0.0015], fill_mode="MajorWireframe"))  # fmt: skip
+            rec.log(
+                f"{base}/sigma",
+                rr.Ellipsoids3D(
+                    centers=J[r],
+                    half_sizes=half,
+                    quaternions=q,
+                    colors=[(*rgb, 120)],
+                    line_radii=[0.0015],
+                    fill_mode="MajorWireframe",
+                ),
+            )
         last = int(tr.frame_index[-1]) + 1
         if last < len(ts):  # the track ended: its entities leave the view
             at(last)
@@ -205,10 +224,12 @@ def log_recording(rec: rr.RecordingStream, data: dict, body: BodyModel, video: P
 
 
 def rec_text(vmax: float) -> str:
-    return (f"Mesh colours: each vertex's positional std sqrt(tr Σ / 3), turbo colormap from 0 (blue) to "
-            f"{vmax:.3f} m (red). Joints: the track's colour while observed, grey while only predicted by "
-            "the motion model; ellipsoids: 1-σ of each joint's 3×3 covariance (world/joints_cov). The "
-            "tracks file holds no ground-plane estimate, so none is shown.")  # fmt: skip
+    return (
+        f"Mesh colours: each vertex's positional std sqrt(tr Σ / 3), turbo colormap from 0 (blue) to "
+        f"{vmax:.3f} m (red). Joints: the track's colour while observed, grey while only predicted by "
+        "the motion model; ellipsoids: 1-σ of each joint's 3×3 covariance (world/joints_cov). The "
+        "tracks file holds no ground-plane estimate, so none is shown."
+    )
 
 
 def export_rrd(data: dict, body: BodyModel, out: Path, video: Path | None = None, vmax: float | None = None) -> int:
@@ -226,8 +247,9 @@ def export_rrd(data: dict, body: BodyModel, out: Path, video: Path | None = None
     return n
 
 
-def export_rrd_file(tracks_file: Path, out: Path, video: Path | None, body_model: Path | None, vmax: float | None,
-                    overwrite: bool = True) -> int:  # fmt: skip
+def export_rrd_file(
+    tracks_file: Path, out: Path, video: Path | None, body_model: Path | None, vmax: float | None, overwrite: bool = True
+) -> int:
     """``glopro export rrd``: read, check and claim, then write (see ``export_rrd``)."""
     from ..body.model import default_model_path, load_body_model
     from .hdf5_tracks import read_tracks

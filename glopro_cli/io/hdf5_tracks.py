@@ -30,7 +30,7 @@ import contextlib
 import io
 import json
 import os
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import h5py
@@ -125,7 +125,7 @@ class TracksWriter:
         a["format"] = FORMAT
         a["format_version"] = FORMAT_VERSION
         a["glopro_version"] = __version__
-        a["created_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        a["created_utc"] = datetime.now(UTC).isoformat(timespec="seconds")
         a["complete"] = False
         a["frames_done"] = 0
         for k, v in meta.items():

@@ -248,8 +248,12 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         if cfg.stage == "motion":
             return motion_loss(model, data.windows.sample(cfg.batch), cfg, gen)
         if cfg.stage == "image":
-            return image_loss(model, body, Observations.training_batch(data.obs, data.windows, cfg.batch, data.crops, rng), cfg)[0]
-        starts = data.windows.sample(cfg.batch, lambda t, s: bool(data.obs[(t.name, t.person)].found[s]))  # a track starts with a detection
+            return image_loss(model, body, Observations.training_batch(data.obs, data.windows, cfg.batch, data.crops, rng), cfg)[
+                0
+            ]
+        starts = data.windows.sample(
+            cfg.batch, lambda t, s: bool(data.obs[(t.name, t.person)].found[s])
+        )  # a track starts with a detection
         return fusion_loss(model, starts, data.obs, cfg, gen)
 
     log_path = out.with_suffix(".csv") if rank == 0 else Path(os.devnull)

@@ -113,8 +113,12 @@ def test_hmr_evaluation_feeds_the_cached_crops_through_the_tracker(clip):
     obs = _observations_from_json(clip, seq)
     tracks = load_tracks(seq_path, body)
     rng = np.random.default_rng(0)
-    crops = {(t.person, k): rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
-             for t in tracks for k in range(seq.n_frames) if obs[t.person].found[k] and k % 3}  # fmt: skip
+    crops = {
+        (t.person, k): rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
+        for t in tracks
+        for k in range(seq.n_frames)
+        if obs[t.person].found[k] and k % 3
+    }
     preds = predict_sequence(model, body, tracks, obs, crops)
     for t, pred in zip(tracks, preds):
         has_crop = np.array([(t.person, k) in crops for k in range(seq.n_frames)])

@@ -10,7 +10,19 @@ from helpers import run_cli
 def tracked(clip, tmp_path_factory):
     """(tracks file, Rerun recording) of the clip, both from one ``glopro track --rrd``."""
     d = tmp_path_factory.mktemp("tracked")
-    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                "--detections", clip / "dets.json", "-o", d / "tracks.h5", "--rrd", d / "run.rrd")  # fmt: skip
+    r = run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        d / "tracks.h5",
+        "--rrd",
+        d / "run.rrd",
+    )
     assert r.returncode == 0, r.stderr
     return d / "tracks.h5", d / "run.rrd"

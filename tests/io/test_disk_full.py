@@ -47,8 +47,20 @@ def _error_line(r) -> str:
 
 
 def _track(clip, out, *extra, **kw):
-    return run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                   "--detections", clip / "dets.json", "-o", out, *extra, **kw)  # fmt: skip
+    return run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+        *extra,
+        **kw,
+    )
 
 
 @pytest.mark.parametrize("size", ["12k", "200k"])  # full at the first write, at the last flush
@@ -62,8 +74,13 @@ def test_track_on_a_full_disk_is_one_line_and_leaves_nothing(clip, small_fs, siz
 def test_track_filling_the_disk_between_flushes_leaves_nothing(clip, small_fs):
     d = small_fs("160k")
     with pytest.raises(GloProError, match="No space left on device"):
-        run_track(clip / "video.mp4", d / "t.h5", clip / "intrinsics.json", clip / "traj.txt",
-                  TrackOptions(detections=str(clip / "dets.json"), flush_every=10))  # fmt: skip
+        run_track(
+            clip / "video.mp4",
+            d / "t.h5",
+            clip / "intrinsics.json",
+            clip / "traj.txt",
+            TrackOptions(detections=str(clip / "dets.json"), flush_every=10),
+        )
     assert list(d.iterdir()) == []
 
 

@@ -34,14 +34,26 @@ def work(clip, tmp_path_factory):
     """A copy-free workspace: the clip's inputs and a tracks file made from them."""
     d = tmp_path_factory.mktemp("guard")
     tracks = d / "t.h5"
-    run_track(clip / "video.mp4", tracks, clip / "intrinsics.json", clip / "traj.txt",
-              TrackOptions(detections=str(clip / "dets.json")))  # fmt: skip
+    run_track(
+        clip / "video.mp4", tracks, clip / "intrinsics.json", clip / "traj.txt", TrackOptions(detections=str(clip / "dets.json"))
+    )
     return d, tracks
 
 
 def _track_args(clip, out, *extra):
-    return ["track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-            "--detections", clip / "dets.json", "-o", out, *extra]  # fmt: skip
+    return [
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+        *extra,
+    ]
 
 
 @pytest.mark.parametrize("which", ["video.mp4", "traj.txt", "dets.json"])  # intrinsics: the hard link below
@@ -97,8 +109,9 @@ def test_no_overwrite_keeps_an_existing_output_and_overwrite_replaces_it(clip, w
 def test_a_failed_run_leaves_the_existing_output_untouched(clip, tmp_path):
     out = tmp_path / "t.h5"
     out.write_bytes(b"previous result")
-    r = run_cli("track", clip / "video.mp4", "--intrinsics", clip / "intrinsics.json", "--detections",
-                clip / "dets.json", "-o", out)  # fmt: skip  (no --poses nor --static-camera: refused)
+    r = run_cli(
+        "track", clip / "video.mp4", "--intrinsics", clip / "intrinsics.json", "--detections", clip / "dets.json", "-o", out
+    )  # fmt: skip  (no --poses nor --static-camera: refused)
     assert r.returncode == 2
     assert out.read_bytes() == b"previous result"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.h5"]

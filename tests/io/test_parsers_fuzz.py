@@ -60,7 +60,7 @@ def test_tum_round_trip(tmp_path, n, seed):
 
 
 json_values = st.recursive(
-    st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True), st.integers(-10**6, 10**6), st.text(max_size=5)),
+    st.one_of(st.none(), st.booleans(), st.floats(allow_nan=True), st.integers(-(10**6), 10**6), st.text(max_size=5)),
     lambda c: st.one_of(st.lists(c, max_size=4), st.dictionaries(st.text(max_size=6), c, max_size=4)),
     max_leaves=12,
 )
@@ -87,12 +87,26 @@ person = st.fixed_dictionaries(
     {"bbox": json_values},
     optional={"score": json_values, "keypoints": json_values, "presence": json_values, "kp_cov": json_values},
 )
-frames = st.lists(st.fixed_dictionaries({"frame": json_values, "persons": st.one_of(json_values, st.lists(person, max_size=3))}), max_size=3)
+frames = st.lists(
+    st.fixed_dictionaries({"frame": json_values, "persons": st.one_of(json_values, st.lists(person, max_size=3))}), max_size=3
+)
 
 
 @FUZZ
-@given(obj=st.one_of(json_values, st.fixed_dictionaries({"format": st.just("glopro-detections"), "version": json_values,
-                                                         "width": json_values, "height": json_values, "frames": frames})))  # fmt: skip
+@given(
+    obj=st.one_of(
+        json_values,
+        st.fixed_dictionaries(
+            {
+                "format": st.just("glopro-detections"),
+                "version": json_values,
+                "width": json_values,
+                "height": json_values,
+                "frames": frames,
+            }
+        ),
+    )
+)
 def test_detections_json_parser_raises_only_glopro_errors(tmp_path, obj):
     from glopro_cli.detect.json_io import read_detections
 

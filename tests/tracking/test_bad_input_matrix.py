@@ -12,7 +12,6 @@ import struct
 import h5py
 import numpy as np
 import pytest
-
 from helpers import run_cli
 
 
@@ -39,8 +38,10 @@ def _traj_lines(clip) -> list[list[str]]:
 
 
 def _write_traj(path, rows, time=lambda t: f"{t:.9f}", shift=(0.0, 0.0, 0.0), bom=False):
-    text = "\n".join(" ".join([time(float(r[0]))] + [f"{float(x) + s:.6f}" for x, s in zip(r[1:4], shift)] + r[4:])
-                     for r in rows) + "\n"  # fmt: skip
+    text = (
+        "\n".join(" ".join([time(float(r[0]))] + [f"{float(x) + s:.6f}" for x, s in zip(r[1:4], shift)] + r[4:]) for r in rows)
+        + "\n"
+    )
     path.write_bytes((b"\xef\xbb\xbf" if bom else b"") + text.encode())
     return path
 
@@ -153,19 +154,35 @@ TRACK_REFUSALS = [
     ("intrinsics-bracketed-text", _input("intrinsics", _bracket_matrix), ["K.txt", "expected a 3x3 matrix"]),
     ("video-name-with-markup", _input("video", _missing_bracketed_video), ["[red]x[/red].mp4: video not found"]),
     ("device-unknown", _opt("--device", "tpu"), ["--device", "expected cpu, cuda"]),
-    ("hostile-checkpoint", lambda c, t: (["--weights", _hostile_checkpoint(t / "evil.pt")], {}),
-     ["evil.pt", "checkpoint"]),  # one line, not torch's six advising weights_only=False
-    ("detections-for-another-size", _detections(lambda c: _dets(c, width=1920, height=1080)),
-     ["d.json", "1920x1080", "320x240"]),
+    (
+        "hostile-checkpoint",
+        lambda c, t: (["--weights", _hostile_checkpoint(t / "evil.pt")], {}),
+        ["evil.pt", "checkpoint"],
+    ),  # one line, not torch's six advising weights_only=False
+    ("detections-for-another-size", _detections(lambda c: _dets(c, width=1920, height=1080)), ["d.json", "1920x1080", "320x240"]),
     ("detections-beyond-the-video", _detections(lambda c: _dets(c, _far_frames)), ["d.json", "frame 500", "72 frames"]),
-    ("detections-box-outside-the-image", _detections(lambda c: _dets(c, _outside_box)),
-     ["d.json", "frame 3 person", "wholly outside"]),
-]  # fmt: skip
+    (
+        "detections-box-outside-the-image",
+        _detections(lambda c: _dets(c, _outside_box)),
+        ["d.json", "frame 3 person", "wholly outside"],
+    ),
+]
 
 
 def _track_args(clip, out, extra, video=None, poses=None, intrinsics=None):
-    args = ["track", video or clip / "video.mp4", "--intrinsics", intrinsics or clip / "intrinsics.json",
-            "--poses", poses or clip / "traj.txt", "--detections", clip / "dets.json", "-o", out, *extra]  # fmt: skip
+    args = [
+        "track",
+        video or clip / "video.mp4",
+        "--intrinsics",
+        intrinsics or clip / "intrinsics.json",
+        "--poses",
+        poses or clip / "traj.txt",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+        *extra,
+    ]
     return args
 
 
@@ -288,14 +305,18 @@ def _broken(kind):
     return make
 
 
-BROKEN = {"no-tracks": "lacks /tracks", "no-dataset": "lacks /tracks/", "version-99": "format_version 99",
-          "incomplete": "complete = False"}  # fmt: skip
+BROKEN = {
+    "no-tracks": "lacks /tracks",
+    "no-dataset": "lacks /tracks/",
+    "version-99": "format_version 99",
+    "incomplete": "complete = False",
+}
 READERS = {
     "render": lambda t, clip, out: ["render", t, clip / "video.mp4", "-o", out / "v.mp4"],
     "export-ply": lambda t, clip, out: ["export", "ply", t, "-o", out / "ply"],
     "export-npz": lambda t, clip, out: ["export", "npz", t, "-o", out / "p.npz"],
     "eval": lambda t, clip, out: ["eval", "--tracks", t, "--gt", clip / "sequenceFiles/test/synth_000.pkl", "-o", out / "rep"],
-}  # fmt: skip
+}
 
 
 @pytest.mark.parametrize("kind", BROKEN)

@@ -7,14 +7,22 @@ import json
 import h5py
 import numpy as np
 import pytest
-
 from helpers import run_cli
 
 
 def _track(clip, tmp_path, *extra, video=None, poses="default", intrinsics=None, out=None):
     out = out or tmp_path / "out.h5"
-    args = ["track", video or clip / "video.mp4", "--intrinsics", intrinsics or clip / "intrinsics.json",
-            "--detections", clip / "dets.json", "-o", out, *extra]  # fmt: skip
+    args = [
+        "track",
+        video or clip / "video.mp4",
+        "--intrinsics",
+        intrinsics or clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+        *extra,
+    ]
     if poses == "default":
         args += ["--poses", clip / "traj.txt"]
     elif poses is not None:
@@ -71,8 +79,19 @@ def test_video_that_fails_part_way_gives_a_warning_and_a_valid_output(clip, tmp_
 def test_zero_people_gives_an_empty_but_valid_file(clip, tmp_path):
     empty = tmp_path / "none.json"
     empty.write_text(json.dumps({"format": "glopro-detections", "version": 1, "width": 320, "height": 240, "frames": []}))
-    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                "--detections", empty, "-o", tmp_path / "o.h5", "--json")  # fmt: skip
+    r = run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        empty,
+        "-o",
+        tmp_path / "o.h5",
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)["tracks"] == 0
     with h5py.File(tmp_path / "o.h5") as f:

@@ -22,8 +22,20 @@ from glopro_cli.tracking.run import TrackOptions, run_track
 FLUSH = 20
 # (frame, signal) after which the run interrupts itself: before the first flush, on a flush
 # boundary (frame 19 ends at frames_done 20), just after one, in the middle, at the last frame
-JSON_CASES = [(0, "SIGINT"), (7, "SIGTERM"), (18, "SIGINT"), (19, "SIGTERM"), (20, "SIGINT"), (21, "SIGTERM"),
-              (33, "SIGINT"), (45, "SIGTERM"), (53, "SIGINT"), (59, "SIGTERM"), (64, "SIGINT"), (71, "SIGTERM")]  # fmt: skip
+JSON_CASES = [
+    (0, "SIGINT"),
+    (7, "SIGTERM"),
+    (18, "SIGINT"),
+    (19, "SIGTERM"),
+    (20, "SIGINT"),
+    (21, "SIGTERM"),
+    (33, "SIGINT"),
+    (45, "SIGTERM"),
+    (53, "SIGINT"),
+    (59, "SIGTERM"),
+    (64, "SIGINT"),
+    (71, "SIGTERM"),
+]
 DETECTOR_FLUSH = 8
 DETECTOR_FRAMES = 24
 DETECTOR_CASES = [(3, "SIGINT"), (9, "SIGTERM"), (13, "SIGTERM"), (20, "SIGINT")]
@@ -127,7 +139,9 @@ def detector_reference(detector_clip):
 
 
 @pytest.mark.parametrize("frame,sig", DETECTOR_CASES)
-def test_resume_with_the_detector_equals_the_uninterrupted_run(detector_clip, detector_reference, tmp_path, monkeypatch, frame, sig):
+def test_resume_with_the_detector_equals_the_uninterrupted_run(
+    detector_clip, detector_reference, tmp_path, monkeypatch, frame, sig
+):
     d, cache = detector_clip
     monkeypatch.setenv("GLOPRO_CACHE", str(cache))
     out = tmp_path / "t.h5"
@@ -137,8 +151,18 @@ def test_resume_with_the_detector_equals_the_uninterrupted_run(detector_clip, de
 
 def test_cli_interrupt_is_one_line_exit_130_and_resumes(clip, json_reference, tmp_path):
     out = tmp_path / "t.h5"
-    base = ["track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-            "--detections", clip / "dets.json", "-o", out]  # fmt: skip
+    base = [
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+    ]
     r = run_cli(*base, env={**os.environ, "GLOPRO_TEST_INTERRUPT_AT": "30:SIGTERM"})
     assert r.returncode == 130, r.stderr
     lines = [x for x in r.stderr.strip().splitlines() if not x.startswith("tracking ")]  # the progress bar

@@ -5,13 +5,12 @@ import signal
 import h5py
 import numpy as np
 import pytest
+from helpers import GAP, run_cli
 
 from glopro_cli.errors import GloProError
 from glopro_cli.io.hdf5_tracks import TRACK_FIELDS, read_tracks
 from glopro_cli.io.threedpw import read_3dpw
 from glopro_cli.tracking.run import TrackOptions, run_track
-
-from helpers import GAP, run_cli
 
 
 def _track(clip, out, **kw):
@@ -71,8 +70,19 @@ def test_world_root_is_the_camera_root_moved_by_T_WC(tracks_file):
 def test_tracks_file_matches_the_schema(tracks_file):
     with h5py.File(tracks_file) as f:
         assert f.attrs["format"] == "glopro-tracks" and f.attrs["format_version"] == 1 and f.attrs["complete"]
-        for k in ("glopro_version", "created_utc", "intrinsics", "fps", "video_width", "video_height",
-                  "body_model", "body_model_sha256", "weights", "weights_sha256", "config"):  # fmt: skip
+        for k in (
+            "glopro_version",
+            "created_utc",
+            "intrinsics",
+            "fps",
+            "video_width",
+            "video_height",
+            "body_model",
+            "body_model_sha256",
+            "weights",
+            "weights_sha256",
+            "config",
+        ):
             assert k in f.attrs
         json.loads(f.attrs["config"])
         F = f["frames/timestamp"].shape[0]
@@ -120,8 +130,19 @@ def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(clip, tracks_fil
 
 def test_track_cli_prints_a_json_summary(clip, tmp_path):
     out = tmp_path / "t.h5"
-    r = run_cli("track", clip / "video.mp4", "--poses", clip / "traj.txt", "--intrinsics", clip / "intrinsics.json",
-                "--detections", clip / "dets.json", "-o", out, "--json")  # fmt: skip
+    r = run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+        "--json",
+    )
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["frames"] == 72 and s["tracks"] == 2 and s["observed"] > 0 and s["predicted"] >= len(GAP)
@@ -129,8 +150,16 @@ def test_track_cli_prints_a_json_summary(clip, tmp_path):
 
 
 def test_track_without_poses_needs_static_camera(clip, tmp_path):
-    r = run_cli("track", clip / "video.mp4", "--intrinsics", clip / "intrinsics.json", "--detections",
-                clip / "dets.json", "-o", tmp_path / "t.h5")  # fmt: skip
+    r = run_cli(
+        "track",
+        clip / "video.mp4",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        tmp_path / "t.h5",
+    )
     assert r.returncode == 2 and "--static-camera" in r.stderr
     assert not (tmp_path / "t.h5").exists()
 

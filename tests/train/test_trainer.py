@@ -16,8 +16,18 @@ def tiny_data(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny")
     body = load_body_model()
     for split, seed in (("train", 5), ("val", 6)):
-        cfg = SynthConfig(sequences=2, frames=30, persons=1, camera="static", resolution=(160, 120), seed=seed,
-                          images=False, occluders=0, split=split, prefix=split)  # fmt: skip
+        cfg = SynthConfig(
+            sequences=2,
+            frames=30,
+            persons=1,
+            camera="static",
+            resolution=(160, 120),
+            seed=seed,
+            images=False,
+            occluders=0,
+            split=split,
+            prefix=split,
+        )
         for i in range(2):
             make_sequence(body, cfg, i, root, single=False)
     base = TrainConfig(data_root=str(root), observations="gt", batch=4, steps_per_epoch=2, epochs=1, window=8, rollout=3)
