@@ -73,12 +73,24 @@ body = load_body_model()
 s = BodyState.neutral(1, depth=3.0)
 var = torch.full((1, 85), 1e-3)
 skin(body, s)  # warm-up: libraries and the model's tensors loaded before the baseline
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+
+
+def status_kb(key):
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith(key + ":"))
+
+
+try:  # Linux: reset the peak-RSS mark (ru_maxrss keeps the parent's peak across exec)
+    with open("/proc/self/clear_refs", "w") as f:
+        f.write("5")
+    base, peak = status_kb("VmRSS"), lambda: status_kb("VmHWM")
+except OSError:
+    base, peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 if sys.argv[1] == "linear":
     propagate_vertices(body, s, var)
 else:
     monte_carlo(body, s, var, int(sys.argv[2]), what="mesh", chunk=256)
-print((resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - base) / 1024)
+print(max(peak() - base, 0) / 1024)
 """
 
 
