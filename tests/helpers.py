@@ -113,3 +113,21 @@ def run_cli(*args: str, **kw):
     import sys
 
     return subprocess.run([sys.executable, "-m", "glopro_cli.cli", *map(str, args)], capture_output=True, text=True, **kw)
+
+
+def track_clip(clip, out, *extra, **kw):
+    """`glopro track` on a test clip with its trajectory, intrinsics and detections JSON."""
+    return run_cli(
+        "track",
+        clip / "video.mp4",
+        "--poses",
+        clip / "traj.txt",
+        "--intrinsics",
+        clip / "intrinsics.json",
+        "--detections",
+        clip / "dets.json",
+        "-o",
+        out,
+        *extra,
+        **kw,
+    )

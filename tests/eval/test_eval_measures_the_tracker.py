@@ -3,7 +3,7 @@
 
 import numpy as np
 import torch
-from helpers import GAP, run_cli
+from helpers import GAP, track_clip
 
 from glopro_cli.body.model import load_body_model
 from glopro_cli.data.observations import TrackObservations
@@ -42,18 +42,7 @@ def _observations_from_json(clip, seq):
 
 def test_eval_and_track_give_the_same_posteriors_frame_by_frame(clip, tmp_path):
     out = tmp_path / "t.h5"
-    r = run_cli(
-        "track",
-        clip / "video.mp4",
-        "--poses",
-        clip / "traj.txt",
-        "--intrinsics",
-        clip / "intrinsics.json",
-        "--detections",
-        clip / "dets.json",
-        "-o",
-        out,
-    )
+    r = track_clip(clip, out)
     assert r.returncode == 0, r.stderr
     data = read_tracks(out)
     seq_path = clip / "sequenceFiles/test/synth_000.pkl"

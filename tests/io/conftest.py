@@ -3,26 +3,13 @@
 from __future__ import annotations
 
 import pytest
-from helpers import run_cli
+from helpers import track_clip
 
 
 @pytest.fixture(scope="session")
 def tracked(clip, tmp_path_factory):
     """(tracks file, Rerun recording) of the clip, both from one ``glopro track --rrd``."""
     d = tmp_path_factory.mktemp("tracked")
-    r = run_cli(
-        "track",
-        clip / "video.mp4",
-        "--poses",
-        clip / "traj.txt",
-        "--intrinsics",
-        clip / "intrinsics.json",
-        "--detections",
-        clip / "dets.json",
-        "-o",
-        d / "tracks.h5",
-        "--rrd",
-        d / "run.rrd",
-    )
+    r = track_clip(clip, d / "tracks.h5", "--rrd", d / "run.rrd")
     assert r.returncode == 0, r.stderr
     return d / "tracks.h5", d / "run.rrd"

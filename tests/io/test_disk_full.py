@@ -8,7 +8,7 @@ import resource
 import subprocess
 
 import pytest
-from helpers import run_cli
+from helpers import run_cli, track_clip
 
 from glopro_cli.errors import GloProError
 from glopro_cli.tracking.run import TrackOptions, run_track
@@ -47,20 +47,7 @@ def _error_line(r) -> str:
 
 
 def _track(clip, out, *extra, **kw):
-    return run_cli(
-        "track",
-        clip / "video.mp4",
-        "--poses",
-        clip / "traj.txt",
-        "--intrinsics",
-        clip / "intrinsics.json",
-        "--detections",
-        clip / "dets.json",
-        "-o",
-        out,
-        *extra,
-        **kw,
-    )
+    return track_clip(clip, out, *extra, **kw)
 
 
 @pytest.mark.parametrize("size", ["12k", "200k"])  # full at the first write, at the last flush

@@ -5,7 +5,7 @@ import signal
 import h5py
 import numpy as np
 import pytest
-from helpers import GAP, run_cli
+from helpers import GAP, run_cli, track_clip
 
 from glopro_cli.errors import GloProError
 from glopro_cli.io.hdf5_tracks import TRACK_FIELDS, read_tracks
@@ -130,19 +130,7 @@ def test_an_interrupted_run_resumed_equals_an_uninterrupted_one(clip, tracks_fil
 
 def test_track_cli_prints_a_json_summary(clip, tmp_path):
     out = tmp_path / "t.h5"
-    r = run_cli(
-        "track",
-        clip / "video.mp4",
-        "--poses",
-        clip / "traj.txt",
-        "--intrinsics",
-        clip / "intrinsics.json",
-        "--detections",
-        clip / "dets.json",
-        "-o",
-        out,
-        "--json",
-    )
+    r = track_clip(clip, out, "--json")
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout)
     assert s["frames"] == 72 and s["tracks"] == 2 and s["observed"] > 0 and s["predicted"] >= len(GAP)
