@@ -115,9 +115,10 @@ def run_cli(*args: str, **kw):
     return subprocess.run([sys.executable, "-m", "glopro_cli.cli", *map(str, args)], capture_output=True, text=True, **kw)
 
 
-def track_clip(clip, out, *extra, **kw):
-    """`glopro track` on a test clip with its trajectory, intrinsics and detections JSON."""
-    return run_cli(
+def track_args(clip, out, *extra) -> list:
+    """The arguments of `glopro track` on a test clip with its trajectory, intrinsics and
+    detections JSON."""
+    return [
         "track",
         clip / "video.mp4",
         "--poses",
@@ -129,5 +130,9 @@ def track_clip(clip, out, *extra, **kw):
         "-o",
         out,
         *extra,
-        **kw,
-    )
+    ]
+
+
+def track_clip(clip, out, *extra, **kw):
+    """`glopro track` on a test clip (see :func:`track_args`)."""
+    return run_cli(*track_args(clip, out, *extra), **kw)

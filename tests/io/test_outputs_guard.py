@@ -8,7 +8,7 @@ import hashlib
 import os
 
 import pytest
-from helpers import run_cli
+from helpers import run_cli, track_args
 
 from glopro_cli.errors import GloProError
 from glopro_cli.io.outputs import OutputLock, claim_output, lock_path
@@ -40,26 +40,10 @@ def work(clip, tmp_path_factory):
     return d, tracks
 
 
-def _track_args(clip, out, *extra):
-    return [
-        "track",
-        clip / "video.mp4",
-        "--poses",
-        clip / "traj.txt",
-        "--intrinsics",
-        clip / "intrinsics.json",
-        "--detections",
-        clip / "dets.json",
-        "-o",
-        out,
-        *extra,
-    ]
-
-
 @pytest.mark.parametrize("which", ["video.mp4", "traj.txt", "dets.json"])  # intrinsics: the hard link below
 def test_track_refuses_an_output_that_is_an_input(clip, which):
     before = _sha(clip / which)
-    r = run_cli(*_track_args(clip, clip / which))
+    r = run_cli(*track_args(clip, clip / which))
     _one_line_exit_2(r, "is an input of this command: writing it would destroy it", which)
     assert _sha(clip / which) == before
 
@@ -68,8 +52,8 @@ def test_track_refuses_a_symlink_and_a_hard_link_to_an_input(clip, tmp_path):
     before = _sha(clip / "traj.txt")
     (tmp_path / "sym.h5").symlink_to(clip / "traj.txt")
     os.link(clip / "intrinsics.json", tmp_path / "hard.h5")
-    _one_line_exit_2(run_cli(*_track_args(clip, tmp_path / "sym.h5")), "is the input", "traj.txt", "(a link)")
-    _one_line_exit_2(run_cli(*_track_args(clip, tmp_path / "hard.h5")), "is the input", "intrinsics.json", "(a link)")
+    _one_line_exit_2(run_cli(*track_args(clip, tmp_path / "sym.h5")), "is the input", "traj.txt", "(a link)")
+    _one_line_exit_2(run_cli(*track_args(clip, tmp_path / "hard.h5")), "is the input", "intrinsics.json", "(a link)")
     assert _sha(clip / "traj.txt") == before and (tmp_path / "sym.h5").is_symlink()
 
 
@@ -90,7 +74,7 @@ def test_render_export_detect_and_body_pose_refuse_their_inputs(clip, work, tmp_
 
 def test_an_existing_folder_as_a_file_output_is_refused_before_any_work(clip, tmp_path):
     (tmp_path / "odir").mkdir()
-    _one_line_exit_2(run_cli(*_track_args(clip, tmp_path / "odir")), "is a folder")
+    _one_line_exit_2(run_cli(*track_args(clip, tmp_path / "odir")), "is a folder")
     assert list(tmp_path.iterdir()) == [tmp_path / "odir"] and not any((tmp_path / "odir").iterdir())
 
 
@@ -135,7 +119,7 @@ def test_a_second_writer_is_refused_naming_the_first_ones_pid(clip, tmp_path):
     lock = OutputLock(out)
     lock.acquire()  # this test process is the first writer
     try:
-        r = run_cli(*_track_args(clip, out))
+        r = run_cli(*track_args(clip, out))
         _one_line_exit_2(r, "is being written by another glopro process", f"(pid {os.getpid()})")
         with pytest.raises(GloProError, match="being written by another glopro process"):
             with claim_output(out):

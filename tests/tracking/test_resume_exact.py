@@ -14,7 +14,7 @@ import cv2
 import h5py
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import run_cli, track_args
 
 from glopro_cli.errors import GloProError, GloProInterrupted
 from glopro_cli.tracking.run import TrackOptions, run_track
@@ -151,18 +151,7 @@ def test_resume_with_the_detector_equals_the_uninterrupted_run(
 
 def test_cli_interrupt_is_one_line_exit_130_and_resumes(clip, json_reference, tmp_path):
     out = tmp_path / "t.h5"
-    base = [
-        "track",
-        clip / "video.mp4",
-        "--poses",
-        clip / "traj.txt",
-        "--intrinsics",
-        clip / "intrinsics.json",
-        "--detections",
-        clip / "dets.json",
-        "-o",
-        out,
-    ]
+    base = track_args(clip, out)
     r = run_cli(*base, env={**os.environ, "GLOPRO_TEST_INTERRUPT_AT": "30:SIGTERM"})
     assert r.returncode == 130, r.stderr
     lines = [x for x in r.stderr.strip().splitlines() if not x.startswith("tracking ")]  # the progress bar
