@@ -13,12 +13,6 @@ class ImageModel(StrEnum):
     hmr = "hmr"  # RGB crops -> ξ_I
 
 
-class Variant(StrEnum):
-    full = "full"
-    no_world = "no-world"
-    no_cov = "no-cov"
-
-
 class EvalVariant(StrEnum):
     full = "full"
     no_world = "no-world"

@@ -61,12 +61,11 @@ class FilterState:
     misses: torch.Tensor
 
     @staticmethod
-    def empty(batch: int, M: int, like: BodyGaussian | None = None) -> FilterState:
-        """B persons nobody has seen yet."""
+    def empty(batch: int, M: int) -> FilterState:
+        """B persons nobody has seen yet (placeholder histories: a neutral body 3 m ahead)."""
         from ..body.state import ERR_DIM, BodyState
 
-        g = like if like is not None else BodyGaussian(BodyState.neutral(1, depth=3.0), torch.zeros(1, ERR_DIM))
-        g = g.map(lambda a: a[:1].detach().expand(batch, *a.shape[1:]).clone())
+        g = BodyGaussian(BodyState.neutral(batch, depth=3.0), torch.zeros(batch, ERR_DIM))
         return FilterState(
             history=[g] * M,
             T_hist=torch.eye(4).expand(batch, M, 4, 4).clone(),
