@@ -35,6 +35,7 @@ class Stage(StrEnum):
     motion = "motion"
     fusion = "fusion"
     end2end = "end2end"
+    calibrate = "calibrate"  # variance calibration of `init` on the validation split
 
 
 class Prepare(StrEnum):
@@ -71,6 +72,17 @@ def parse_tiles(value: str | int) -> str | int:
     if n < 32:
         raise GloProError(f"--tiles must be at least 32 pixels, got {n}")
     return n
+
+
+def parse_ground(value: str):
+    """``auto`` | ``off`` | ``a,b,c,d`` (the plane a x + b y + c z + d = 0 in the trajectory's
+    world frame, normal up) -> the ``TrackerConfig.ground`` value."""
+    v = str(value).strip().lower()
+    if v in ("auto", "off"):
+        return v
+    from .models.ground import parse_plane
+
+    return parse_plane(v)
 
 
 def check_device(device: str) -> str:

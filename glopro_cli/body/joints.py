@@ -81,3 +81,5 @@ SMPL_EXTRA_JOINT_VERTEX_IDS = (
 N_SMPL_JOINTS = len(SMPL_JOINT_NAMES)  # 24: the kinematic tree
 JOINT_NAMES_45 = SMPL_JOINT_NAMES + EXTRA_JOINT_NAMES
 N_JOINTS_45 = len(JOINT_NAMES_45)
+# the sole points among the 45 joints: big toe, small toe and heel of the left, then the right foot
+FOOT_IDS = (29, 30, 31, 32, 33, 34)

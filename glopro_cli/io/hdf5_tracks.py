@@ -59,6 +59,7 @@ TRACK_FIELDS = {
     "camera/transl": ((3,), np.float32),
     "camera/transl_var": ((3,), np.float32),
     "camera/root": ((3,), np.float32),
+    "camera/root_cov": ((3, 3), np.float32),  # the root position's full covariance (world root filter)
     "world/transl": ((3,), np.float64),
     "world/root": ((3,), np.float64),
     "world/transl_cov": ((3, 3), np.float64),

@@ -35,7 +35,7 @@ class TrackRows:
 
     frame_index (R,) int; observed (R,) bool (False: motion-only); bbox (R,4) px; keypoints2d
     (R,33,3) x, y px, visibility; state: BodyState (R) in each frame's camera; var (R,85) the
-    error-state variances; T_WC (R,4,4) float64 camera poses, NaN where a frame has none;
+    error-state variances (their root-position part is the diagonal of ``root_cov``); T_WC (R,4,4) float64 camera poses, NaN where a frame has none;
     world: the world-frame fields as stored (name -> (R,...) float64) and transl_C (R,3)
     SMPL's transl in the camera frame (r_CH − J_0(β)), both filled by ``decode``.
     """
@@ -49,6 +49,7 @@ class TrackRows:
     T_WC: np.ndarray | None = None
     world: dict[str, np.ndarray] | None = None
     transl_C: np.ndarray | None = None
+    root_cov: torch.Tensor | None = None  # (R,3,3) the root position's full camera-frame covariance (None: diag of var)
 
     def __len__(self) -> int:
         return len(self.frame_index)
@@ -66,7 +67,14 @@ class TrackRows:
             pick(self.T_WC),
             None if self.world is None else {k: v[rows] for k, v in self.world.items()},
             pick(self.transl_C),
+            None if self.root_cov is None else self.root_cov[torch.as_tensor(rows)],
         )
+
+    def root_covariance(self) -> torch.Tensor:
+        """(R,3,3) the root position's covariance in each frame's camera."""
+        if self.root_cov is not None:
+            return self.root_cov
+        return torch.diag_embed(self.var[:, ErrSlices.r_CH])
 
 
 def encode(body: BodyModel, rows: TrackRows, timestamps: np.ndarray) -> dict[str, np.ndarray]:
@@ -81,15 +89,19 @@ def encode(body: BodyModel, rows: TrackRows, timestamps: np.ndarray) -> dict[str
     tens = body.tensors(torch.float32)
     J0 = tens["J_template"][0] + m.betas @ tens["dJ_dbetas"][0].T
     j_mean, j_cov = propagate_joints(body, m, var)
+    root_cov = rows.root_covariance().float()
+    # the root position moves every joint one to one: its off-diagonal covariance adds to each
+    # joint's (the propagation above saw only the diagonal)
+    j_cov = j_cov + (root_cov - torch.diag_embed(torch.diagonal(root_cov, dim1=1, dim2=2)))[:, None]
     d = lambda a: a.double()  # noqa: E731
     root_pose = m.map(d).transformed(T)  # the root pose in W
-    rot = lambda cov3: R @ torch.diag_embed(d(cov3)) @ R.transpose(1, 2)  # noqa: E731
+    rot = lambda cov: R @ d(cov) @ R.transpose(1, 2)  # noqa: E731
     world = {
         "world/root": root_pose.r_CH,
         "world/transl": root_pose.r_CH - d(J0),
-        "world/transl_cov": rot(var[:, ErrSlices.r_CH]),
+        "world/transl_cov": rot(root_cov),
         "world/global_orient": root_pose.q_CH,
-        "world/global_orient_cov": rot(var[:, ErrSlices.q_CH]),
+        "world/global_orient_cov": rot(torch.diag_embed(var[:, ErrSlices.q_CH])),
         "world/joints": d(j_mean) @ R.transpose(1, 2) + t[:, None],
         "world/joints_cov": R[:, None] @ d(j_cov) @ R[:, None].transpose(-1, -2),
     }
@@ -103,6 +115,7 @@ def encode(body: BodyModel, rows: TrackRows, timestamps: np.ndarray) -> dict[str
     out.update(
         {
             "camera/transl": (m.r_CH - J0).numpy(),
+            "camera/root_cov": root_cov.numpy(),
             "frame_index": np.asarray(rows.frame_index, np.int64),
             "timestamp": timestamps[np.asarray(rows.frame_index)],
             "observed": np.asarray(rows.observed, bool),
@@ -131,6 +144,7 @@ def decode(fields: dict[str, np.ndarray], T_WC_frames: np.ndarray | None = None)
         T_WC=None if T_WC_frames is None else np.asarray(T_WC_frames)[fi],
         world={k: np.asarray(fields[f"world/{k}"]) for k in WORLD},
         transl_C=np.asarray(fields["camera/transl"]),
+        root_cov=torch.as_tensor(fields["camera/root_cov"]),
     )
 
 

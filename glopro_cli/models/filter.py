@@ -25,12 +25,16 @@ observation. Life rules, each owned here (:class:`FilterConfig`):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
+from ..body.state import BodyState, ErrSlices
 from ..geometry import se3
+from . import root_filter as RF
 from .gaussian import BodyGaussian
+from .ground import Plane
+from .root_filter import RootBelief, RootFilterConfig
 
 
 @dataclass
@@ -38,6 +42,8 @@ class FilterConfig:
     max_age: int = 45  # frames a person without an observation is predicted before it is lost
     reacquire_gap: int = 2  # unobserved frames after which an observation restarts the history
     prediction_growth: float = 0.02  # the least relative variance growth of a prediction step
+    accumulate_shape: bool = True  # β is one person's: fuse it over the track (Kalman), never re-guess it
+    root: RootFilterConfig = field(default_factory=RootFilterConfig)  # the world root filter (with a WorldContext)
 
     def loses(self, misses):
         """Whether a person unobserved at this frame, after ``misses`` unobserved frames before
@@ -59,11 +65,12 @@ class FilterState:
     T_hist: torch.Tensor
     has_history: torch.Tensor
     misses: torch.Tensor
+    root: RootBelief | None = None  # the world root filter's beliefs (B), with a WorldContext
 
     @staticmethod
     def empty(batch: int, M: int) -> FilterState:
         """B persons nobody has seen yet (placeholder histories: a neutral body 3 m ahead)."""
-        from ..body.state import ERR_DIM, BodyState
+        from ..body.state import ERR_DIM
 
         g = BodyGaussian(BodyState.neutral(batch, depth=3.0), torch.zeros(batch, ERR_DIM))
         return FilterState(
@@ -71,6 +78,7 @@ class FilterState:
             T_hist=torch.eye(4).expand(batch, M, 4, 4).clone(),
             has_history=torch.zeros(batch, dtype=torch.bool),
             misses=torch.zeros(batch, dtype=torch.long),
+            root=RootBelief.empty(batch),
         )
 
     @property
@@ -79,8 +87,9 @@ class FilterState:
 
     def rows(self, idx) -> FilterState:
         """The persons ``idx`` (an index list, slice or mask)."""
+        root = None if self.root is None else self.root.rows(idx)
         return FilterState(
-            [g.map(lambda a: a[idx]) for g in self.history], self.T_hist[idx], self.has_history[idx], self.misses[idx]
+            [g.map(lambda a: a[idx]) for g in self.history], self.T_hist[idx], self.has_history[idx], self.misses[idx], root
         )
 
     @staticmethod
@@ -91,6 +100,7 @@ class FilterState:
             torch.cat([s.T_hist for s in states]),
             torch.cat([s.has_history for s in states]),
             torch.cat([s.misses for s in states]),
+            None if any(s.root is None for s in states) else RootBelief.cat([s.root for s in states]),
         )
 
     def state_dict(self) -> dict:
@@ -100,11 +110,13 @@ class FilterState:
             "T_hist": self.T_hist,
             "has_history": self.has_history,
             "misses": self.misses,
+            **({} if self.root is None else {"root_x": self.root.x, "root_P": self.root.P}),
         }
 
     @staticmethod
     def from_state_dict(d: dict) -> FilterState:
-        return FilterState([_gaussian_from(h) for h in d["history"]], d["T_hist"], d["has_history"], d["misses"])
+        root = RootBelief(d["root_x"], d["root_P"]) if "root_x" in d else None
+        return FilterState([_gaussian_from(h) for h in d["history"]], d["T_hist"], d["has_history"], d["misses"], root)
 
 
 def _gaussian_dict(g: BodyGaussian) -> dict:
@@ -113,8 +125,6 @@ def _gaussian_dict(g: BodyGaussian) -> dict:
 
 
 def _gaussian_from(d: dict) -> BodyGaussian:
-    from ..body.state import BodyState
-
     return BodyGaussian(BodyState(d["betas"], d["theta"], d["r_CH"], d["q_CH"]), d["logvar"])
 
 
@@ -133,6 +143,21 @@ def predicted(xi_M: BodyGaussian, state: FilterState, T_k: torch.Tensor, cfg: Fi
     return BodyGaussian(xi_M.mean, torch.maximum(xi_M.logvar, floor))
 
 
+@dataclass
+class WorldContext:
+    """What the world root filter needs besides the networks: the body model (the feet's offset
+    from the pelvis) and the ground plane in the filter's world coordinates (None: no ground,
+    or not yet). Each step leaves here, for its rows: ``root_cov`` (B,3,3) the root position's
+    full covariance in the camera frame, and ``evidence`` (rows, up axes (n,3), lowest foot
+    points (n,3) in W) of the observed persons, measured before the ground update (for a
+    :class:`~glopro_cli.models.ground.GroundEstimator`; None without a world frame)."""
+
+    body: object
+    ground: Plane | None = None
+    root_cov: torch.Tensor | None = None
+    evidence: tuple | None = None
+
+
 def step(
     model,
     state: FilterState,
@@ -141,12 +166,15 @@ def step(
     T_k: torch.Tensor,
     cfg: FilterConfig,
     xi_M: BodyGaussian | None = None,
+    world: WorldContext | None = None,
 ) -> tuple[BodyGaussian, torch.Tensor, FilterState]:
     """One frame for B persons.
 
     xi_I: the image priors (B; rows where ``observed`` is False are ignored, None when no row
     is observed); observed (B,) bool; T_k (B,4,4) camera poses T_WC of this frame; xi_M: the
-    motion priors if already computed (the tracker needs them for association).
+    motion priors if already computed (the tracker needs them for association); world: run the
+    world root filter (the root position from ``models.root_filter``; not for the deterministic
+    no-cov variant, whose variances mean nothing).
     Returns the posteriors (B), which rows have one (B,) bool, and the new filter state.
     """
     B = state.batch
@@ -168,6 +196,11 @@ def step(
         if predicting.any():
             post = BodyGaussian.where(predicting, predicted(xi_M, state, T_k, cfg), post)
     valid = observed | predicting
+    if cfg.accumulate_shape and has.any():
+        post = _accumulate_shape(post, state.history[-1], xi_I, observed & has, predicting)
+    root = state.root
+    if world is not None and cfg.root.enabled and not model.cfg.motion.deterministic:
+        post, root = _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg, world)
     # the new memory: push the posterior (Eq. 9: past states move into H_{k-1} at the next
     # prior); a restart fills the whole padded history with it
     restart = observed & (~has | (state.misses >= cfg.reacquire_gap))
@@ -186,5 +219,80 @@ def step(
         T_hist=T_hist,
         has_history=valid,
         misses=torch.where(observed, torch.zeros_like(state.misses), state.misses + 1),
+        root=root,
     )
     return post, valid, new
+
+
+def _accumulate_shape(post, prev: BodyGaussian, xi_I, fuse: torch.Tensor, hold: torch.Tensor) -> BodyGaussian:
+    """β of one person over its track: where ``fuse``, the Kalman product of the last posterior's
+    β (no growth: the shape does not change) and the image prior's; where ``hold`` (predicted
+    rows), the last posterior's β unchanged. So β's variance only shrinks over a track."""
+    S = ErrSlices.betas
+    beta, lv = prev.mean.betas, prev.logvar[:, S]
+    if xi_I is not None and fuse.any():
+        gain = torch.sigmoid(lv - xi_I.logvar[:, S])
+        fb = beta + gain * (xi_I.mean.betas - beta)
+        flv = lv + torch.log1p(-gain.clamp(max=1 - 1e-7))
+    else:
+        fb, flv = beta, lv
+    betas = torch.where(fuse[:, None], fb, torch.where(hold[:, None], beta, post.mean.betas))
+    logvar = post.logvar.clone()
+    logvar[:, S] = torch.where(fuse[:, None], flv, torch.where(hold[:, None], lv, post.logvar[:, S]))
+    m = post.mean
+    return BodyGaussian(BodyState(betas, m.theta, m.r_CH, m.q_CH), logvar)
+
+
+def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: FilterConfig, world: WorldContext):
+    """The root position of the posteriors from the world root filter: predict every belief,
+    update it with the image prior's root where observed (a new person, or one whose image root
+    fails the gate, restarts from it), then with the ground for every row with an estimate."""
+    from ..body.joints import FOOT_IDS
+    from ..body.lbs import joints45, pose_chain
+    from ..geometry.rotations import quat_to_rotmat
+
+    rc = cfg.root
+    B = state.batch
+    use_world = model.cfg.motion.use_world
+    T = T_k if use_world else torch.eye(4, dtype=T_k.dtype).expand(B, 4, 4)
+    has = state.has_history
+    prev = state.root if state.root is not None else RootBelief.empty(B)
+    b = RF.predict(prev, rc)
+    if xi_M is not None and rc.motion_velocity_sigma > 0:
+        # the motion model's displacement from the last posterior's root, in W
+        last_W = (state.T_hist[:, -1, :3, :3] @ state.history[-1].mean.r_CH[..., None])[..., 0] + state.T_hist[:, -1, :3, 3]
+        if not use_world:
+            last_W = state.history[-1].mean.r_CH
+        m_W = (T[:, :3, :3] @ xi_M.mean.r_CH[..., None])[..., 0] + T[:, :3, 3]
+        use = has & (observed | torch.tensor(rc.motion_velocity_in_gaps))
+        b, _ = RF.velocity_measurement(b, (m_W - last_W).to(b.x.dtype), use, rc)
+    if xi_I is not None and observed.any():
+        rI, vI = xi_I.mean.r_CH, RF.root_var_C(xi_I.logvar)
+        cont = observed & has
+        restart = cont & (state.misses >= cfg.reacquire_gap)
+        gate = torch.where(restart, torch.full((B,), float("inf")), torch.full((B,), rc.gate_chi2))
+        upd, ok = RF.image_measurement(b, rI, vI, T, cont, rc, gate)
+        fresh = (observed & ~has) | (cont & ~ok)
+        b = RootBelief.where(fresh, RF.birth(rI, vI, T, rc), upd)
+    # the feet: offsets from the pelvis in W, from the posterior's posture and orientation
+    m = post.mean
+    j = joints45(world.body, pose_chain(world.body, m))
+    R = T[:, :3, :3]
+    off_W = (j[:, list(FOOT_IDS)] - j[:, :1]) @ R.transpose(1, 2)  # (B,6,3)
+    up_W = (R @ quat_to_rotmat(m.q_CH))[:, :, 1]  # the body's y axis
+    ground = world.ground if use_world else None
+    normal = ground.normal.to(off_W.dtype).expand_as(up_W) if ground is not None else up_W
+    low = off_W[torch.arange(B), (off_W * normal[:, None]).sum(-1).argmin(1)]  # the lowest sole point
+    world.evidence = None
+    if use_world:
+        rows = torch.nonzero(observed).flatten()
+        world.evidence = (rows, up_W[rows].double().numpy(), (b.x[rows, :3] + low[rows]).double().numpy())
+    if ground is not None:
+        b, _ = RF.ground_measurement(b, low, world.ground, valid, rc)
+    r_C, cov_C = RF.in_camera(b, T)
+    world.root_cov = cov_C
+    logvar = post.logvar.clone()
+    S = ErrSlices.r_CH
+    logvar[:, S] = torch.where(valid[:, None], torch.log(torch.diagonal(cov_C, dim1=1, dim2=2).clamp_min(1e-12)), logvar[:, S])
+    r = torch.where(valid[:, None], r_C.to(m.r_CH.dtype), m.r_CH)
+    return BodyGaussian(BodyState(m.betas, m.theta, r, m.q_CH), logvar), RootBelief.where(valid, b, prev)

@@ -1,0 +1,118 @@
+"""The ground that tracked people share, estimated causally in W from their bodies (beyond the
+paper; DESIGN.md §8), or given by the user (``--ground PLANE``: a robot knows its camera height).
+
+People stand upright on the floor. From every observed person and frame the estimator keeps the
+body's up axis (the root orientation's y axis in W) and its lowest foot point (toe or heel).
+
+- The normal is the robust mean of the up axes (it needs no known world convention and is well
+  posed from one person walking a straight line, where a plane fit to the feet is not); once the
+  foot points spread over an area, a plane fitted to them refines it.
+- The offset along the normal is the median of the foot heights, so people on stairs or a
+  misplaced body are outvoted; its σ comes from their spread (MAD) and their number.
+
+The plane is ready after ``min_points`` foot points. It is used by the world root filter
+(``models.root_filter``) as a measurement of each person's feet.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..errors import GloProError
+
+
+@dataclass
+class Plane:
+    """Points x with ``normal · x = offset`` (normal a unit vector, float64 tensors); ``sigma``
+    the 1-σ of the offset in m."""
+
+    normal: torch.Tensor
+    offset: float
+    sigma: float = 0.0
+
+    def shifted(self, origin: np.ndarray) -> Plane:
+        """The same plane in coordinates relative to ``origin`` (x' = x − origin)."""
+        return Plane(
+            self.normal, self.offset - float(self.normal.double() @ torch.as_tensor(origin, dtype=torch.float64)), self.sigma
+        )
+
+
+def parse_plane(text: str) -> Plane:
+    """``a,b,c,d`` for the plane a x + b y + c z + d = 0 in the trajectory's world frame, the
+    normal pointing up (towards the people), e.g. ``0,1,0,0`` for y-up with the floor at y = 0."""
+    try:
+        a, b, c, d = (float(v) for v in text.split(","))
+    except ValueError:
+        raise GloProError(f"--ground: expected auto, off or a,b,c,d (four numbers), got '{text}'") from None
+    n = np.array([a, b, c])
+    norm = float(np.linalg.norm(n))
+    if not math.isfinite(norm) or norm < 1e-9 or not math.isfinite(d):
+        raise GloProError(f"--ground: the plane '{text}' has no finite normal (a,b,c must not all be 0)")
+    return Plane(torch.as_tensor(n / norm, dtype=torch.float64), -d / norm, 0.0)
+
+
+@dataclass
+class GroundConfig:
+    min_points: int = 15  # foot points before the plane is used
+    window: int = 900  # foot points kept (the most recent)
+    max_tilt_deg: float = 25.0  # up axes farther than this from their mean are outliers
+    spread_for_fit: float = 0.5  # m: the 2nd principal spread of the feet above which a plane is fitted
+    sigma_floor: float = 0.01  # m
+
+
+class GroundEstimator:
+    def __init__(self, cfg: GroundConfig | None = None):
+        self.cfg = cfg or GroundConfig()
+        self.ups: deque = deque(maxlen=self.cfg.window)
+        self.feet: deque = deque(maxlen=self.cfg.window)
+        self.plane: Plane | None = None
+
+    def add(self, up_W: np.ndarray, foot_W: np.ndarray) -> None:
+        """Observations of persons this frame: up axes (P,3) and lowest foot points (P,3) in W."""
+        for u, f in zip(np.asarray(up_W, np.float64), np.asarray(foot_W, np.float64)):
+            if np.isfinite(u).all() and np.isfinite(f).all():
+                self.ups.append(u / max(np.linalg.norm(u), 1e-9))
+                self.feet.append(f)
+        if len(self.feet) >= self.cfg.min_points:
+            self.plane = self._fit()
+
+    def _fit(self) -> Plane:
+        U, F = np.array(self.ups), np.array(self.feet)
+        n = U.mean(0)
+        n /= np.linalg.norm(n)
+        for _ in range(2):  # drop tilted outliers (a bending or fallen body) and re-average
+            keep = U @ n > math.cos(math.radians(self.cfg.max_tilt_deg))
+            if keep.sum() >= 3:
+                n = U[keep].mean(0)
+                n /= np.linalg.norm(n)
+        h = F @ n
+        med = np.median(h)
+        mad = 1.4826 * np.median(np.abs(h - med))
+        inl = np.abs(h - med) <= max(3 * mad, 0.05)
+        C = F[inl] - F[inl].mean(0)
+        if inl.sum() >= 10:
+            w, V = np.linalg.eigh(C.T @ C / inl.sum())
+            fit = V[:, 0] * np.sign(V[:, 0] @ n)
+            if math.sqrt(max(w[1], 0)) > self.cfg.spread_for_fit and fit @ n > math.cos(math.radians(15)):
+                n = fit
+                h = F @ n
+                med = np.median(h[inl])
+                mad = 1.4826 * np.median(np.abs(h[inl] - med))
+        sigma = max(mad / math.sqrt(max(int(inl.sum()), 1)), self.cfg.sigma_floor)
+        return Plane(torch.as_tensor(n, dtype=torch.float64), float(med), float(sigma))
+
+    def state_dict(self) -> dict:
+        return {
+            "ups": torch.as_tensor(np.array(self.ups).reshape(-1, 3)),
+            "feet": torch.as_tensor(np.array(self.feet).reshape(-1, 3)),
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        self.ups.clear()
+        self.feet.clear()
+        self.add(d["ups"].numpy(), d["feet"].numpy())

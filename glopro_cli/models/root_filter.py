@@ -1,0 +1,199 @@
+"""The root in the world frame, with a full covariance: triangulation from camera motion and the
+ground as a measurement (beyond the paper's diagonal camera-frame Σ; DESIGN.md §8).
+
+One image says little about how far away a person is: the image prior's root is tight across the
+viewing ray and long along it. Kept diagonal in the camera frame, that shape is lost, and so is
+what a moving camera gives: views from different places along its path whose rays cross. Here
+each person's root carries a Gaussian in W over position p, velocity v and the image prior's
+depth bias s (7 numbers, full 7×7 covariance), updated by a Kalman filter:
+
+- predict: ``p ← p + v``, ``v ← a v`` per frame (velocity damped with time constant
+  ``velocity_tau``: people stop and turn, so an old velocity is worth less), with process noise
+  on the velocity; s drifts slowly (a random walk);
+- image measurement: the image prior's root moved into W, ``z = p + s (p − c) + w`` with c the
+  camera centre. The depth error of one image is mostly a bias that persists over a track (one
+  view cannot tell a short near person from a tall far one, frame after frame), so only
+  ``white_fraction`` of the along-ray σ is white noise w; the rest is s, shared by all frames of
+  the person. From one place, p and s cannot be told apart along the ray and the depth stays as
+  uncertain as one image says; views from a camera that moved sideways intersect and separate
+  them (triangulation). Across the ray w is the smaller of the two lateral variances;
+- motion measurement: the learned motion model's predicted root displacement (it reads the
+  gait in the body frame) as a measurement of v: with the camera's motion known, a person the
+  model sees standing still is triangulated by a moving camera;
+- ground measurement: the lowest foot point (toe or heel) lies on the ground plane, a scalar
+  measurement linear in p (the foot's offset from the pelvis comes from the posture): it turns
+  the feet of a person into depth.
+
+A measurement too far from the prediction (χ² gate) is not applied. The output is the root
+position (and its 3×3 covariance) in the current camera frame; orientation, posture and shape
+stay with the learned filter. Frames are relative to the tracker's origin (float32 is enough).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from ..body.state import ErrSlices
+
+DIM = 7  # p (3), v (3), s (1)
+
+
+@dataclass
+class RootFilterConfig:
+    enabled: bool = True
+    white_fraction: float = 0.3  # of the image prior's along-ray σ that is white noise (the rest: the depth bias s)
+    bias_drift: float = 0.002  # per frame, the random walk of the relative depth bias s
+    velocity_tau: float = 20.0  # frames: the velocity's memory
+    accel_sigma: float = 0.004  # m/frame² of velocity process noise (≈ 3.6 m/s² at 30 frames/s)
+    birth_velocity_sigma: float = 0.05  # m/frame (1.5 m/s) for a new person
+    lateral_floor: float = 0.01  # m: the least 1-σ across the ray an image measurement has
+    foot_sigma: float = 0.03  # m: the lowest foot point's height above the floor while standing or walking
+    gate_chi2: float = 16.0  # a measurement farther than this (Mahalanobis²) from the prediction is skipped
+    # the learned motion model's root displacement as a velocity measurement (its 1-σ, m/frame;
+    # 0: not used): it reads the gait, so it knows a standing person from a walking one
+    motion_velocity_sigma: float = 0.01
+    motion_velocity_in_gaps: bool = False  # also while unobserved (the model then reads its own predictions)
+
+
+@dataclass
+class RootBelief:
+    """B persons' root Gaussians in W: x (B,7) = [position, velocity, relative depth bias],
+    P (B,7,7)."""
+
+    x: torch.Tensor
+    P: torch.Tensor
+
+    @staticmethod
+    def empty(batch: int) -> RootBelief:
+        return RootBelief(torch.zeros(batch, DIM), torch.eye(DIM).expand(batch, DIM, DIM).clone())
+
+    def rows(self, idx) -> RootBelief:
+        return RootBelief(self.x[idx], self.P[idx])
+
+    @staticmethod
+    def cat(items: list[RootBelief]) -> RootBelief:
+        return RootBelief(torch.cat([b.x for b in items]), torch.cat([b.P for b in items]))
+
+    @staticmethod
+    def where(mask: torch.Tensor, a: RootBelief, b: RootBelief) -> RootBelief:
+        return RootBelief(torch.where(mask[:, None], a.x, b.x), torch.where(mask[:, None, None], a.P, b.P))
+
+
+def predict(b: RootBelief, cfg: RootFilterConfig) -> RootBelief:
+    """One frame of damped constant velocity."""
+    a = math.exp(-1.0 / cfg.velocity_tau)
+    F = torch.eye(DIM, dtype=b.x.dtype)
+    F[:3, 3:6] = torch.eye(3)
+    F[3:6, 3:6] *= a
+    Q = torch.zeros(DIM, DIM, dtype=b.x.dtype)
+    q = cfg.accel_sigma**2
+    Q[:3, :3] = 0.25 * q * torch.eye(3)  # the position share of one frame's random acceleration
+    Q[:3, 3:6] = Q[3:6, :3] = 0.5 * q * torch.eye(3)
+    Q[3:6, 3:6] = q * torch.eye(3)
+    Q[6, 6] = cfg.bias_drift**2
+    return RootBelief(b.x @ F.T, F @ b.P @ F.T + Q)
+
+
+def ray_variances(r_C: torch.Tensor, var_C: torch.Tensor, lateral_floor: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The variance along the ray (B,) and across it (B,) of a root at ``r_C`` (B,3) with the
+    diagonal camera-frame variances ``var_C`` (B,3): along the ray direction u, uᵀ diag(var) u;
+    across, the smaller of the two lateral (x, y) variances, at least ``lateral_floor``²."""
+    u = r_C / r_C.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    return (u * u * var_C).sum(-1), torch.minimum(var_C[:, 0], var_C[:, 1]).clamp_min(lateral_floor**2)
+
+
+def ray_covariance(r_C: torch.Tensor, along: torch.Tensor, across: torch.Tensor) -> torch.Tensor:
+    """The 3×3 covariance (B,3,3) in C with variance ``along`` on the ray of ``r_C`` and
+    ``across`` perpendicular to it."""
+    u = r_C / r_C.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    uu = u[:, :, None] * u[:, None, :]
+    eye = torch.eye(3, dtype=r_C.dtype).expand_as(uu)
+    return along[:, None, None] * uu + across[:, None, None] * (eye - uu)
+
+
+def _update(b: RootBelief, H: torch.Tensor, z: torch.Tensor, R: torch.Tensor, mask: torch.Tensor, gate):
+    """Kalman update of the rows ``mask`` with z = H x + noise(R): H (B,m,7), z (B,m), R (B,m,m).
+    Rows outside the gate (a float, or one per row) keep the prior. Returns the belief and which
+    rows were updated."""
+    y = z - (H @ b.x[..., None])[..., 0]
+    S = H @ b.P @ H.transpose(1, 2) + R
+    Sinv = torch.linalg.inv(S)
+    d2 = (y[:, None, :] @ Sinv @ y[..., None])[:, 0, 0]
+    ok = mask & (d2 <= gate)
+    K = b.P @ H.transpose(1, 2) @ Sinv
+    x = b.x + (K @ y[..., None])[..., 0]
+    IKH = torch.eye(DIM, dtype=b.x.dtype) - K @ H
+    P = IKH @ b.P @ IKH.transpose(1, 2) + K @ R @ K.transpose(1, 2)  # Joseph form: stays symmetric
+    return RootBelief.where(ok, RootBelief(x, 0.5 * (P + P.transpose(1, 2))), b), ok
+
+
+def image_measurement(b, r_C, var_C, T_WC, mask, cfg: RootFilterConfig, gate=None):
+    """Update with the image priors' roots (B,3) in C and their variances (B,3); ``gate``
+    (default ``cfg.gate_chi2``) a float or one per row. ``z = p + s (p − c) + w``, linearised
+    at the current p."""
+    R_wc, t = T_WC[:, :3, :3], T_WC[:, :3, 3]
+    z = (R_wc @ r_C[..., None])[..., 0] + t
+    along, across = ray_variances(r_C, var_C, cfg.lateral_floor)
+    cov = R_wc @ ray_covariance(r_C, cfg.white_fraction**2 * along, across) @ R_wc.transpose(1, 2)
+    d = b.x[:, :3] - t  # from the camera centre to the believed root
+    H = torch.zeros(r_C.shape[0], 3, DIM, dtype=r_C.dtype)
+    H[:, :, :3] = torch.eye(3)
+    H[:, :, 6] = d
+    # z − H x must be z − (p + s d): the linearisation point is the belief itself
+    return _update(b, H, z, cov, mask, cfg.gate_chi2 if gate is None else gate)
+
+
+def velocity_measurement(b, v_W, mask, cfg: RootFilterConfig):
+    """Update the velocity with the motion model's displacement of the root (B,3) in W."""
+    B = v_W.shape[0]
+    H = torch.zeros(B, 3, DIM, dtype=v_W.dtype)
+    H[:, :, 3:6] = torch.eye(3)
+    R = (cfg.motion_velocity_sigma**2 * torch.eye(3, dtype=v_W.dtype)).expand(B, 3, 3)
+    return _update(b, H, v_W, R, mask, cfg.gate_chi2)
+
+
+def ground_measurement(b, foot_offset_W, plane, mask, cfg: RootFilterConfig):
+    """Update with "the lowest foot point is on the ground": nᵀ(p + o) = c, o (B,3) the lowest
+    foot point's offset from the pelvis in W, ``plane`` a :class:`~glopro_cli.models.ground.Plane`."""
+    B = foot_offset_W.shape[0]
+    n = plane.normal.to(foot_offset_W.dtype)
+    H = torch.zeros(B, 1, DIM, dtype=foot_offset_W.dtype)
+    H[:, 0, :3] = n
+    z = (plane.offset - foot_offset_W @ n)[:, None]
+    R = torch.full((B, 1, 1), plane.sigma**2 + cfg.foot_sigma**2, dtype=foot_offset_W.dtype)
+    return _update(b, H, z, R, mask, cfg.gate_chi2)
+
+
+def birth(r_C, var_C, T_WC, cfg: RootFilterConfig) -> RootBelief:
+    """Beliefs of new persons from their first image priors: p = z − s d with s ~ N(0, σ_s²)
+    (σ_s the bias share of the along-ray σ, relative to the distance |d|), so p's along-ray
+    variance is the image's and p and s are correlated."""
+    R_wc, t = T_WC[:, :3, :3], T_WC[:, :3, 3]
+    B = r_C.shape[0]
+    x = torch.zeros(B, DIM, dtype=r_C.dtype)
+    x[:, :3] = (R_wc @ r_C[..., None])[..., 0] + t
+    d = x[:, :3] - t
+    along, across = ray_variances(r_C, var_C, cfg.lateral_floor)
+    var_s = (1 - cfg.white_fraction**2) * along / (d * d).sum(-1).clamp_min(1e-6)
+    P = torch.zeros(B, DIM, DIM, dtype=r_C.dtype)
+    white = R_wc @ ray_covariance(r_C, cfg.white_fraction**2 * along, across) @ R_wc.transpose(1, 2)
+    P[:, :3, :3] = white + var_s[:, None, None] * d[:, :, None] * d[:, None, :]
+    P[:, :3, 6] = P[:, 6, :3] = -var_s[:, None] * d
+    P[:, 6, 6] = var_s
+    P[:, 3:6, 3:6] = cfg.birth_velocity_sigma**2 * torch.eye(3)
+    return RootBelief(x, P)
+
+
+def in_camera(b: RootBelief, T_WC: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The root position (B,3) and its full covariance (B,3,3) in the camera frames T_WC."""
+    R_cw = T_WC[:, :3, :3].transpose(1, 2)
+    r = (R_cw @ (b.x[:, :3] - T_WC[:, :3, 3])[..., None])[..., 0]
+    return r, R_cw @ b.P[:, :3, :3] @ R_cw.transpose(1, 2)
+
+
+def root_var_C(logvar: torch.Tensor) -> torch.Tensor:
+    """The root position's variances (B,3) of an 85-dim log-variance."""
+    return logvar[:, ErrSlices.r_CH].exp()

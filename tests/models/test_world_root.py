@@ -1,0 +1,109 @@
+"""The shared ground, the world root filter's triangulation, and β accumulated over a track."""
+
+import math
+
+import numpy as np
+import torch
+
+from glopro_cli.models import root_filter as RF
+from glopro_cli.models.filter import FilterConfig, FilterState, step
+from glopro_cli.models.gaussian import BodyGaussian
+from glopro_cli.models.glopro import GloPro
+from glopro_cli.models.ground import GroundEstimator, parse_plane
+
+
+def test_the_ground_converges_to_a_known_plane_from_noisy_feet_with_outliers():
+    rng = np.random.default_rng(0)
+    n_true = np.array([0.1, 0.98, -0.15])
+    n_true /= np.linalg.norm(n_true)
+    c_true = -1.3  # the camera 1.3 m above the floor, world origin at the camera
+    est = GroundEstimator()
+    for k in range(200):  # two people walking, plus one on stairs now and then
+        feet, ups = [], []
+        for _person in range(2):
+            x = rng.uniform(-4, 4, 3)
+            x -= (x @ n_true - c_true) * n_true  # on the plane
+            feet.append(x + rng.normal(0, 0.05, 3))
+            ups.append(n_true + rng.normal(0, 0.08, 3))
+        if k % 7 == 0:
+            feet.append(rng.uniform(-4, 4, 3) + n_true * rng.uniform(0.5, 2.0))  # an outlier (stairs, a bad body)
+            ups.append(rng.normal(0, 1, 3))
+        est.add(np.array(ups), np.array(feet))
+    plane = est.plane
+    assert plane is not None
+    angle = math.degrees(math.acos(min(1.0, float(plane.normal.numpy() @ n_true))))
+    assert angle < 2.0
+    assert abs(plane.offset - c_true) < 0.02
+    assert plane.sigma < 0.02
+
+
+def test_a_given_plane_parses_and_moves_with_the_origin():
+    p = parse_plane("0,2,0,-2")  # 2y - 2 = 0: the floor at y = 1
+    np.testing.assert_allclose(p.normal.numpy(), [0, 1, 0])
+    assert abs(p.offset - 1.0) < 1e-12
+    assert abs(p.shifted(np.array([5.0, 3.0, 0.0])).offset - (-2.0)) < 1e-12
+
+
+def _track_depth_sigma(camera_speed: float, frames: int = 60) -> tuple[float, float]:
+    """A person standing 5 m ahead (the motion model says so: zero displacement), seen by a
+    camera moving sideways at ``camera_speed`` m/frame: the depth σ along the last view's ray
+    after the first frame and after ``frames``."""
+    cfg = RF.RootFilterConfig()
+    p = torch.tensor([0.0, 0.0, 5.0])
+    var = torch.tensor([[0.02**2, 0.02**2, 0.5**2]])
+    b, first = None, None
+    for k in range(frames):
+        T = torch.eye(4)[None].clone()
+        T[0, 0, 3] = camera_speed * k
+        r_C = (p - T[0, :3, 3])[None]
+        if b is None:
+            b = RF.birth(r_C, var, T, cfg)
+        else:
+            b, _ = RF.velocity_measurement(RF.predict(b, cfg), torch.zeros(1, 3), torch.tensor([True]), cfg)
+            b, _ = RF.image_measurement(b, r_C, var, T, torch.tensor([True]), cfg)
+        rc, cov = RF.in_camera(b, T)
+        u = rc[0] / rc[0].norm()
+        sigma = float(u @ cov[0] @ u) ** 0.5
+        first = sigma if first is None else first
+    return first, sigma
+
+
+def test_triangulation_narrows_depth_when_the_camera_moves_sideways_and_not_when_it_stands_still():
+    first, still = _track_depth_sigma(0.0)
+    _, moving = _track_depth_sigma(0.06)
+    assert still > 0.8 * first  # one place: the image's depth bias cannot be averaged away
+    assert moving < 0.5 * still  # rays from places 3.5 m apart intersect
+
+
+def test_the_ground_fixes_the_depth_of_a_person_too_far_along_the_ray():
+    cfg = RF.RootFilterConfig()
+    T = torch.eye(4)[None]
+    r_true = torch.tensor([[0.0, 1.0, 5.0]])  # the camera at 1.9 m, y down; the pelvis 0.9 m above the floor
+    r_C = r_true * 1.12  # the image prior: 12 % too far
+    b = RF.birth(r_C, torch.tensor([[0.02**2, 0.02**2, 0.6**2]]), T, cfg)
+    floor = parse_plane("0,-1,0,1.9")  # y = 1.9, normal up (−y)
+    foot = torch.tensor([[0.0, 0.9, 0.0]])  # the lowest sole point, 0.9 m below the pelvis
+    b, ok = RF.ground_measurement(b, foot, floor, torch.tensor([True]), cfg)
+    assert bool(ok[0])
+    err = (RF.in_camera(b, T)[0] - r_true).norm()
+    assert err < 0.1 * (r_C - r_true).norm()
+
+
+def test_beta_variance_shrinks_over_a_track():
+    torch.manual_seed(0)
+    model = GloPro().eval()
+    cfg = FilterConfig()
+    state = FilterState.empty(1, model.cfg.motion.history)
+    T = torch.eye(4)[None]
+    var_beta = []
+    from glopro_cli.body.state import BodyState
+
+    for k in range(12):
+        xi_I = BodyGaussian(BodyState.neutral(1, depth=4.0), torch.full((1, 85), math.log(0.05**2)))
+        xi_I.mean.betas[:] = torch.randn(1, 10) * 0.3  # each frame's image guesses the shape anew
+        observed = torch.tensor([k % 4 != 3])  # every 4th frame unseen
+        with torch.no_grad():
+            post, valid, state = step(model, state, xi_I if observed[0] else None, observed, T, cfg)
+        var_beta.append(float(post.var[0, :10].mean()))
+    assert all(b <= a * (1 + 1e-6) for a, b in zip(var_beta, var_beta[1:]))
+    assert var_beta[-1] < 0.2 * var_beta[0]
