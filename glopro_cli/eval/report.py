@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from ..io.atomic import atomic_path
+from .tracking_metrics import summary_lines as tracking_summary_lines
 
 TABLE_COLUMNS = (
     "G-MPJPE",
@@ -61,6 +62,7 @@ def write_reports(rows: list[dict], out: Path, title: str = "GloPro evaluation")
             + " | ".join("—" if pd.isna(r[c]) else (f"{r[c]:.3f}" if c.startswith("coverage") else f"{r[c]:.1f}") for c in cols)
             + " |"
         )
+    lines += tracking_summary_lines(rows)
     with atomic_path(out / "summary.md") as tmp:
         tmp.write_text("\n".join(lines) + "\n")
 

@@ -270,8 +270,68 @@ def predictions_from_tracks(data: dict, tracks: list[PersonTrack]) -> dict[int, 
     return out
 
 
-def evaluate_tracks_file(body: BodyModel, tracks_path: Path, gt_path: Path, variant: str = "tracks") -> list[dict]:
-    """Evaluate an existing tracks file against a 3DPW(-format) sequence."""
+# a GT person is a tracking target at a frame where at least this many of its 18 keypoints are
+# visible (a third of the body); in the view with fewer, it is ignored (neither hit nor miss)
+TARGET_MIN_VISIBLE = 6
+
+
+def gt_tracking_boxes(body: BodyModel, tracks: list[PersonTrack]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The GT persons for the tracking metrics: boxes (P,N,4) px around the 45 GT joints (the
+    counterparts of BlazePose's 33 landmarks, whose box a detection carries) in front of the
+    camera, hidden ones too; targets (P,N) (visible) and ignored (P,N) (in the image, hidden),
+    visibility from the sequence's 18 GT keypoints."""
+    from ..body.lbs import joints45, pose_chain
+    from ..geometry.camera import project
+
+    boxes, target, ignored = [], [], []
+    for t in tracks:
+        with torch.inference_mode():
+            j = joints45(body, pose_chain(body, t.gt_C.map(lambda a: a.float()))).double()
+        front = j[..., 2] > 0.1
+        uv = project(torch.where(front[..., None], j, torch.ones_like(j)), t.K.double()).numpy()
+        big = np.where(front.numpy()[..., None], uv, np.nan)
+        has = front.numpy().sum(1) >= 3
+        lo = np.nanmin(np.where(has[:, None, None], big, 0.0), 1)  # rows with a box have >= 3 points
+        hi = np.nanmax(np.where(has[:, None, None], big, 0.0), 1)
+        box = np.concatenate([lo, hi], 1)
+        W, H = t.intrinsics.width, t.intrinsics.height
+        in_image = has & (box[:, 2] > 0) & (box[:, 3] > 0) & (box[:, 0] < W) & (box[:, 1] < H)
+        visible = (np.asarray(t.poses2d)[:, 2] > 0.5).sum(1)
+        boxes.append(box)
+        target.append(in_image & (visible >= TARGET_MIN_VISIBLE))
+        ignored.append(in_image & (visible < TARGET_MIN_VISIBLE))
+    return np.stack(boxes), np.stack(target), np.stack(ignored)
+
+
+def tracking_boxes(body: BodyModel, data: dict, tracks: list[PersonTrack]):
+    """A tracks file's boxes (observed and predicted rows) against the GT persons of its
+    sequence, ready for ``tracking_metrics.tracking_metrics``."""
+    from .tracking_metrics import sequence_boxes
+
+    gt_box, target, ignored = gt_tracking_boxes(body, tracks)
+    boxes = {tid: (tr["frame_index"], tr["bbox"]) for tid, tr in data["tracks"].items()}
+    K = tracks[0].intrinsics
+    return sequence_boxes(gt_box, target, ignored, boxes, (K.width, K.height))
+
+
+def _tracking_rows(rows: list[dict], per_sequence: dict[str, object], variant: str) -> list[dict]:
+    """Each row gets its sequence's tracking metrics as columns, and ``_tracking``: the metrics
+    over all the variant's sequences (the libraries' combination, for summary.md)."""
+    from .tracking_metrics import tracking_metrics
+
+    if not per_sequence:
+        return rows
+    m = tracking_metrics(per_sequence)
+    for r in rows:
+        if r["variant"] == variant:
+            r.update(m[r["sequence"]])
+            r["_tracking"] = m["OVERALL"]
+    return rows
+
+
+def _evaluate_tracks(body: BodyModel, tracks_path: Path, gt_path: Path, variant: str) -> tuple[list[dict], str, object]:
+    """The pose rows of a tracks file's matched persons, the sequence's name and its boxes for
+    the tracking metrics."""
     from ..io.hdf5_tracks import read_tracks
 
     data = read_tracks(tracks_path)
@@ -282,7 +342,14 @@ def evaluate_tracks_file(body: BodyModel, tracks_path: Path, gt_path: Path, vari
         r = evaluate_person(body, tracks[p], pred, calibrated=True)
         if r:
             rows.append({"sequence": tracks[p].name, "person": p, "variant": variant, **r})
-    return rows
+    return rows, tracks[0].name, tracking_boxes(body, data, tracks)
+
+
+def evaluate_tracks_file(body: BodyModel, tracks_path: Path, gt_path: Path, variant: str = "tracks") -> list[dict]:
+    """Evaluate an existing tracks file against a 3DPW(-format) sequence: pose metrics per
+    matched person, tracking metrics (MOTA, IDF1, HOTA, ID switches, GT coverage) per sequence."""
+    rows, name, boxes = _evaluate_tracks(body, tracks_path, gt_path, variant)
+    return _tracking_rows(rows, {name: boxes}, variant)
 
 
 def evaluate_with_tracker(
@@ -294,21 +361,23 @@ def evaluate_with_tracker(
     from ..io.threedpw import read_3dpw
     from ..tracking.run import TrackOptions, run_track
 
-    rows = []
+    rows: list[dict] = []
+    boxes: dict[str, dict[str, object]] = {name: {} for name, w in variants.items() if w is not None}
     for f in sequence_files(root, split):
         seq = read_3dpw(f)
         video = seq.video_path()
         if video is None:
             raise GloProError("--boxes detector needs the sequence's video.mp4 (real 3DPW: use --boxes gt)", f)
         side = video.parent
-        for name, w in variants.items():
-            if w is None:
-                continue
+        for name in boxes:
             if progress:
                 progress(f"{seq.name} {name} (tracking)")
             out = work / f"{seq.name}_{name}.h5"
-            run_track(video, out, side / "intrinsics.json", side / "traj.txt", TrackOptions(weights=str(w)))
-            rows += evaluate_tracks_file(body, out, f, variant=name)
+            run_track(video, out, side / "intrinsics.json", side / "traj.txt", TrackOptions(weights=str(variants[name])))
+            r, seq_name, boxes[name][seq_name] = _evaluate_tracks(body, out, f, name)
+            rows += r
+    for name, per_sequence in boxes.items():
+        _tracking_rows(rows, per_sequence, name)
     return rows
 
 

@@ -27,6 +27,9 @@ def test_eval_of_a_tracks_file_matches_a_g_mpjpe_recomputed_from_the_files(clip,
         row = rep[rep["person"] == p].iloc[0]
         assert abs(row["G-MPJPE"] - 1000 * err) < 0.5, (row["G-MPJPE"], 1000 * err)
         assert 0 <= row["coverage95"] <= 1
+    # the tracking metrics of the sequence (GT detections: every visible person-frame tracked, no switch)
+    assert (rep["IDsw"] == 0).all() and (rep["IDF1"] > 0.9).all() and (rep["GT_coverage"] > 0.9).all()
+    assert "## Tracking" in (tmp_path / "rep/summary.md").read_text()
 
 
 def test_eval_needs_a_root_or_tracks(tmp_path):
