@@ -8,7 +8,7 @@ import torch
 from glopro_cli.body.joints import SMPL_PARENTS
 from glopro_cli.body.state import BodyState
 
-GAP = range(30, 42)  # frames of the test clip without person 0's detections
+GAP = range(30, 40)  # frames of the test clip without person 0's detections (up to TrackerConfig.max_vanished: in plain view)
 
 # A rough SMPL-like rest skeleton (metres, Y up, facing +Z) to hang random vertices on.
 REST_JOINTS = np.array(

@@ -79,8 +79,13 @@ def track_animation(body: BodyModel, tr: TrackRows, timestamps: np.ndarray, fram
     )
 
 
-def check_contiguous(tid: int, frame_index: np.ndarray) -> None:
-    """Animation formats sample at one rate: a track's rows must be consecutive frames (the
-    tracker writes one row per frame from a track's birth to its end)."""
-    if len(frame_index) and np.any(np.diff(frame_index) != 1):
-        raise GloProError(f"track {tid} skips frames: its rows are not consecutive, so it cannot be sampled at the video rate")
+def contiguous_parts(tid: int, tr) -> list[tuple[str, object]]:
+    """Animation formats sample at one rate, so a track is exported as runs of consecutive
+    frames: ``[("track<id>", rows)]``, or ``track<id>_part<n>`` per run where the track skips
+    frames (a person re-identified after a gap keeps the id, with no rows while unseen)."""
+    fi = np.asarray(tr.frame_index)
+    cuts = np.nonzero(np.diff(fi) != 1)[0] + 1
+    if not len(cuts):
+        return [(f"track{tid:03d}", tr)]
+    bounds = [0, *cuts.tolist(), len(fi)]
+    return [(f"track{tid:03d}_part{j + 1}", tr.select(np.arange(a, b))) for j, (a, b) in enumerate(zip(bounds, bounds[1:]))]

@@ -24,7 +24,7 @@ import torch
 from ..body.joints import N_SMPL_JOINTS
 from ..body.model import BodyModel
 from ..errors import GloProError
-from .animation import Animation, check_contiguous, track_animation
+from .animation import Animation, contiguous_parts, track_animation
 from .atomic import atomic_path
 from .tracks_codec import decode_file
 
@@ -89,17 +89,18 @@ def bvh_text(anim: Animation, fps: float, frame: str) -> str:
 
 
 def export_bvh(data: dict, body: BodyModel, out_dir: Path, frame: str = "world") -> int:
-    """``track<id>.bvh`` per track into ``out_dir``; returns the number of files."""
+    """``track<id>.bvh`` per track (per run of consecutive frames: ``animation.contiguous_parts``)
+    into ``out_dir``; returns the number of files."""
     fps = float(data["attrs"].get("fps") or 0)
     if not np.isfinite(fps) or fps <= 0:
         raise GloProError("the tracks file states no frame rate (attrs fps)")
     texts = {}
-    for tid, tr in decode_file(data).items():
-        check_contiguous(tid, tr.frame_index)
-        texts[tid] = bvh_text(track_animation(body, tr, data["frames"]["timestamp"], frame), fps, frame)
+    for tid, track in decode_file(data).items():
+        for name, tr in contiguous_parts(tid, track):
+            texts[name] = bvh_text(track_animation(body, tr, data["frames"]["timestamp"], frame), fps, frame)
     if not texts:
         raise GloProError("nothing to export: the tracks file has no tracks")
-    for tid, text in texts.items():
-        with atomic_path(out_dir / f"track{tid:03d}.bvh", suffix=".part.bvh") as tmp:
+    for name, text in texts.items():
+        with atomic_path(out_dir / f"{name}.bvh", suffix=".part.bvh") as tmp:
             tmp.write_text(text)
     return len(texts)

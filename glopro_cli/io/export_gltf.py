@@ -26,7 +26,7 @@ import torch
 from ..body.joints import N_SMPL_JOINTS
 from ..body.model import BodyModel
 from ..errors import GloProError
-from .animation import Animation, check_contiguous, rest_joints, track_animation
+from .animation import Animation, contiguous_parts, rest_joints, track_animation
 from .atomic import atomic_path
 from .tracks_codec import decode_file
 
@@ -167,15 +167,16 @@ def gltf_of(anim: Animation, body: BodyModel, t0: float, name: str) -> gl.GLTF2:
 
 
 def export_gltf(data: dict, body: BodyModel, out_dir: Path, frame: str = "world") -> int:
-    """``track<id>.glb`` per track into ``out_dir``; returns the number of files."""
+    """``track<id>.glb`` per track (per run of consecutive frames: ``animation.contiguous_parts``)
+    into ``out_dir``; returns the number of files."""
     ts = data["frames"]["timestamp"]
     docs = {}
-    for tid, tr in decode_file(data).items():
-        check_contiguous(tid, tr.frame_index)
-        docs[tid] = gltf_of(track_animation(body, tr, ts, frame), body, float(ts[0]), f"track{tid:03d}")
+    for tid, track in decode_file(data).items():
+        for name, tr in contiguous_parts(tid, track):
+            docs[name] = gltf_of(track_animation(body, tr, ts, frame), body, float(ts[0]), name)
     if not docs:
         raise GloProError("nothing to export: the tracks file has no tracks")
-    for tid, doc in docs.items():
-        with atomic_path(out_dir / f"track{tid:03d}.glb", suffix=".part.glb") as tmp:
+    for name, doc in docs.items():
+        with atomic_path(out_dir / f"{name}.glb", suffix=".part.glb") as tmp:
             doc.save_binary(str(tmp))
     return len(docs)

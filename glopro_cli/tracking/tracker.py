@@ -4,9 +4,15 @@ Per frame: every live track's motion prior ξ_M (from its last M posteriors and 
 poses), the image prior ξ_I of every detection, an assignment minimising a cost of box overlap,
 keypoint similarity (OKS) and the Mahalanobis distance between the priors' roots, then the
 fusion for matched tracks, the motion prior alone for unmatched ones (their variance grows),
-and a new tentative track for each unmatched detection. A track is confirmed after ``min_hits``
-observed frames (its earlier frames are then emitted too: they were computed causally) and
-ends after ``max_age`` frames without a detection.
+and a new tentative track for each unmatched detection. Confirmed tracks are assigned first,
+tentative ones get the detections left. A track is confirmed after ``min_hits`` observed frames
+with person-like landmark support (its earlier frames are then emitted too: they were computed
+causally). Track life, the rule against ghosts: an unobserved track whose predicted box lies in
+the image with no detected person over it should have been seen, so after ``max_vanished`` such
+frames it ends; while its box is covered by another person's (occluded) or out of the image, it
+is predicted for up to the filter's ``max_age`` frames. A confirmed track that ends is
+remembered (``tracking.reid``) and a new track of the same person, confirmed within the
+memory, gets its id back.
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.inputs import lift_input
+from .reid import LostTrack, Profile, ReidConfig, appearance, bhattacharyya, blend
+from .reid import assign as reid_assign
 
 # torch intra-op threads while tracking: the per-frame ops are small and a second thread mostly
 # waits (measured: 28 vs 4 frames/s on 2 busy cores); the other core decodes and detects. The
@@ -67,10 +75,23 @@ class TrackerConfig:
     w_maha: float = 0.5
     max_cost: float = 2.45  # a lost track (no box overlap, no keypoint match) can still match on its root alone
     gate_chi2: float = 30.0  # root Mahalanobis² gate (3 dof)
+    max_jump: float = 1.0  # box heights between a track's predicted box centre and a detection's, a frame after it was seen
+    jump_growth: float = 0.2  # ... growing by this share per unseen frame
     min_det_score: float = 0.5
     # "cost": associate by the cost above (glopro track); "given": detections carry their person
     # (``Detection.person``, the GT-box evaluation), each person is one track
     association: str = "cost"
+    # track life (no ghosts; the module docstring): a predicted box counts as in view when this
+    # share of its area is in the image, as occluded when this share is under a detection's box
+    max_vanished: int = 10
+    in_view: float = 0.5
+    occluded: float = 0.3
+    confirm_support: float = 0.3  # a hit counts towards confirmation from this landmark support (Detection.support)
+    tentative_frames: int = 10  # a tentative track not confirmed within this many frames ends (an object, a blur)
+    duplicate_iou: float = 0.6  # an unmatched detection over a matched one by this IoU is a duplicate: no birth
+    duplicate_inside: float = 0.8  # ... or with this share of its box inside the matched one's
+    w_appearance: float = 1.0  # weight of the colour distance in the association cost
+    reid: ReidConfig = field(default_factory=ReidConfig)
 
 
 @dataclass
@@ -94,6 +115,10 @@ class Track:
     confirmed: bool = False
     pending: list[FrameResult] = field(default_factory=list)  # frames before confirmation
     person: int | None = None  # with the "given" association: the person it follows
+    first_frame: int = 0
+    last_row: int = -1  # the frame of the last row emitted
+    vanished: int = 0  # unobserved frames in view and unoccluded since the last observation
+    profile: Profile | None = None  # what re-identifies it (tracking.reid), from its observed frames
 
 
 class Tracker:
@@ -115,6 +140,7 @@ class Tracker:
         self.last_T = torch.eye(4)  # the last known camera pose T_WC, relative to the origin
         self.origin = None if origin is None else np.asarray(origin, np.float64).copy()
         self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
+        self.lost: list[LostTrack] = []  # ended confirmed tracks, remembered for re-identification
 
     # -- helpers ---------------------------------------------------------------------------------
     def _predicted_2d(self, g: BodyGaussian) -> tuple[np.ndarray, np.ndarray]:
@@ -148,6 +174,13 @@ class Tracker:
         c = self.cfg
         C = c.w_iou * (1 - iou) + c.w_oks * (1 - oks) + c.w_maha * np.minimum(maha / c.gate_chi2, 1.0)
         feasible = (iou > 0.05) | (oks > 0.2) | (maha < c.gate_chi2)
+        # a person does not jump across the image: the box centres lie at most ``max_jump`` box
+        # heights apart, more for every frame the track went unseen
+        misses = np.array([float(t.filt.misses[0]) for t in tracks])
+        centre = lambda b: 0.5 * (b[:, :2] + b[:, 2:])  # noqa: E731
+        h = np.maximum(pred_box[:, 3] - pred_box[:, 1], 1.0)
+        jump = np.linalg.norm(centre(pred_box)[:, None] - centre(det_box)[None], axis=-1) / h[:, None]
+        feasible &= jump <= c.max_jump * (1 + c.jump_growth * misses[:, None])
         return np.where(feasible & (C < c.max_cost), C, INFEASIBLE)
 
     def _image_priors(self, dets, image: np.ndarray | None) -> tuple[BodyGaussian | None, np.ndarray]:
@@ -197,13 +230,14 @@ class Tracker:
         self.dropped_nonfinite += int((~finite).sum())
         usable = [i for i in range(len(dets)) if finite[i]]
         sub_I = xi_I.map(lambda a: a[usable]) if usable else None
+        det_boxes = np.stack([d.bbox for d in dets]) if dets else np.zeros((0, 4))
+        det_apps = self._appearances(dets, det_boxes, image)
         if self.cfg.association == "given":
             track_of = {t.person: r for r, t in enumerate(live)}
             det_of = {track_of[dets[i].person]: i for i in usable if dets[i].person in track_of}
         else:
-            C = self._cost(live, xi_M, [dets[i] for i in usable], sub_I) if (live and usable) else np.zeros((L, 0))
-            rows, cols = linear_sum_assignment(np.minimum(C, INFEASIBLE)) if C.size else (np.zeros(0, int), np.zeros(0, int))
-            det_of = {int(r): usable[c] for r, c in zip(rows, cols) if C[r, c] < INFEASIBLE}
+            det_of = self._associate(live, xi_M, dets, usable, sub_I, det_apps)
+        confirming: list[Track] = []
 
         out: list[tuple[int, FrameResult]] = []
         survivors: list[Track] = []
@@ -215,17 +249,24 @@ class Tracker:
             pred_rows = [r for r in range(L) if bool(valid[r]) and r not in det_of]
             boxes = dict(zip(pred_rows, self._predicted_2d(post.map(lambda a: a[pred_rows]))[1])) if pred_rows else {}
             for r, t in enumerate(live):
-                if not bool(valid[r]) or (not t.confirmed and r not in det_of):
-                    continue  # lost after max_age unseen frames; a tentative track dies at its first miss
+                if not t.confirmed and (r not in det_of or len(t.pending) >= self.cfg.tentative_frames):
+                    continue  # a tentative track dies at its first miss, or unconfirmed for too long
+                if r not in det_of and bool(valid[r]) and self.cfg.association == "cost":
+                    t.vanished += int(self._should_be_seen(boxes[r], det_boxes))
+                if not bool(valid[r]) or t.vanished > self.cfg.max_vanished:
+                    self._end(t, frame)  # unseen for max_age frames, or visibly gone
+                    continue
                 t.filt = new.rows([r])
                 g = post.map(lambda a, r=r: a[r : r + 1])
                 if r in det_of:
                     d = dets[det_of[r]]
-                    out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), hit=True)
+                    self._observe(t, frame, g, None, T_k, det_apps[det_of[r]])
+                    out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), self._hit(d), confirming)
                 else:
-                    out += self._record(t, FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np), hit=False)
+                    res = FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np)
+                    out += self._record(t, res, False, confirming)
                 survivors.append(t)
-        born = [i for i in usable if i not in set(det_of.values())]
+        born = [i for i in usable if i not in set(det_of.values()) and not self._duplicate(i, det_of, det_boxes)]
         if born:
             B = len(born)
             empty = FilterState.empty(B, self.model.cfg.motion.history)
@@ -234,28 +275,154 @@ class Tracker:
                 self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter
             )
             for j, di in enumerate(born):
-                t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person)
+                t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person, first_frame=frame)
                 self.next_key += 1
                 d = dets[di]
                 g = post.map(lambda a, j=j: a[j : j + 1])
-                out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), hit=True)
+                self._observe(t, frame, g, None, T_k, det_apps[di])
+                out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), self._hit(d), confirming)
                 survivors.append(t)
         self.tracks = survivors
+        out += self._give_ids(confirming, frame)
         return out
 
-    def _record(self, t: Track, res: FrameResult, hit: bool) -> list[tuple[int, FrameResult]]:
+    # -- association and track life ----------------------------------------------------------------
+    def _associate(self, live: list[Track], xi_M, dets, usable: list[int], sub_I, det_apps) -> dict[int, int]:
+        """Track row -> detection index by the least cost: confirmed tracks first, tentative ones
+        on the detections left (a duplicate detection's young track must not win its person's
+        detections from the person's confirmed track). Where a track and a detection both have
+        colours, their distance joins the cost, and past the re-identification gate rules the
+        pair out (people who cross or meet keep their ids)."""
+        if not live or not usable:
+            return {}
+        C = self._cost(live, xi_M, [dets[i] for i in usable], sub_I)
+        for r, t in enumerate(live):
+            ref = t.profile.appearance if t.profile is not None else None
+            for c, i in enumerate(usable):
+                if ref is not None and det_apps[i] is not None and C[r, c] < INFEASIBLE:
+                    a = bhattacharyya(ref, det_apps[i])
+                    C[r, c] = INFEASIBLE if a > self.cfg.reid.gate_appearance else C[r, c] + self.cfg.w_appearance * a
+        det_of: dict[int, int] = {}
+        free = np.ones(len(usable), bool)
+        for confirmed in (True, False):
+            rows = [r for r, t in enumerate(live) if t.confirmed == confirmed]
+            cols = np.nonzero(free)[0]
+            if not rows or not len(cols):
+                continue
+            sub = C[np.ix_(rows, cols)]
+            for a, b in zip(*linear_sum_assignment(sub)):
+                if sub[a, b] < INFEASIBLE:
+                    det_of[rows[a]] = usable[cols[b]]
+                    free[cols[b]] = False
+        return det_of
+
+    def _duplicate(self, i: int, det_of: dict[int, int], det_boxes: np.ndarray) -> bool:
+        """Whether unmatched detection ``i`` repeats a matched one (the same person twice): they
+        overlap by ``duplicate_iou``, or it lies mostly inside it (a part of the same body)."""
+        if self.cfg.association != "cost" or not det_of:
+            return False
+        b, matched = det_boxes[i], det_boxes[list(det_of.values())]
+        inter = np.clip(np.minimum(b[2:], matched[:, 2:]) - np.maximum(b[:2], matched[:, :2]), 0, None).prod(1)
+        inside = inter / max(float((b[2] - b[0]) * (b[3] - b[1])), 1e-6)
+        return bool(((box_iou(b[None], matched) > self.cfg.duplicate_iou) | (inside > self.cfg.duplicate_inside)).any())
+
+    def _should_be_seen(self, box: np.ndarray, det_boxes: np.ndarray) -> bool:
+        """Whether a predicted box (4,) lies in the image and under no detected person's box
+        (an occluder): the person would have been detected there."""
+        W, H = self.K.width, self.K.height
+        area = max(float((box[2] - box[0]) * (box[3] - box[1])), 1e-6)
+        inside = np.clip(box, 0, [W, H, W, H])
+        if (inside[2] - inside[0]) * (inside[3] - inside[1]) < self.cfg.in_view * area:
+            return False  # out of view
+        if len(det_boxes):
+            lo = np.maximum(box[None, :2], det_boxes[:, :2])
+            hi = np.minimum(box[None, 2:], det_boxes[:, 2:])
+            if (np.clip(hi - lo, 0, None).prod(1) >= self.cfg.occluded * area).any():
+                return False  # occluded by a person in front, or near one the detector merged
+        return True
+
+    def _hit(self, d) -> bool:
+        """Whether a detection counts towards confirmation: person-like landmark support."""
+        return float(getattr(d, "support", 1.0)) >= self.cfg.confirm_support
+
+    def _appearances(self, dets, det_boxes: np.ndarray, image: np.ndarray | None) -> list:
+        """Each detection's colour histograms (``tracking.reid.appearance``), None where there is
+        no image, the regions are not visible, or another detection overlaps (mixed colours)."""
+        if image is None or self.cfg.association == "given":
+            return [None] * len(dets)
+        out = []
+        for i, d in enumerate(dets):
+            others = np.delete(det_boxes, i, 0)
+            clean = not len(others) or box_iou(det_boxes[i : i + 1], others).max() <= self.cfg.reid.max_overlap
+            out.append(appearance(image, d.keypoints, d.bbox) if clean else None)
+        return out
+
+    def _observe(self, t: Track, frame: int, g: BodyGaussian, root_cov, T_k, hist) -> None:
+        """Update the track's re-identification profile from an observed frame: the world root
+        with its covariance, β, and the colours ``hist`` (None: none this frame)."""
+        t.vanished = 0
+        R, p = T_k[:3, :3].double().numpy(), T_k[:3, 3].double().numpy()
+        r_C = g.mean.r_CH[0].double().numpy()
+        cov_C = np.diag(g.var[0, ErrSlices.r_CH].double().numpy()) if root_cov is None else np.asarray(root_cov, np.float64)
+        old = t.profile.appearance if t.profile is not None else None
+        t.profile = Profile(
+            frame,
+            R @ r_C + p,
+            R @ cov_C @ R.T,
+            g.mean.betas[0].double().numpy(),
+            g.var[0, ErrSlices.betas].double().numpy(),
+            blend(old, hist, self.cfg.reid.appearance_rate),
+        )
+
+    def _end(self, t: Track, frame: int) -> None:
+        """A track ends; a confirmed one is remembered for re-identification."""
+        if t.confirmed and t.profile is not None:
+            self.lost.append(LostTrack(t.id, t.profile, frame, t.last_row, t.person))
+
+    def _give_ids(self, confirming: list[Track], frame: int) -> list[tuple[int, FrameResult]]:
+        """Public ids for the tracks confirmed at this frame: a remembered track's, where one is
+        the same person (with the "given" association: the same GT person), else a new one.
+        Returns their rows so far (those after the remembered track's last row)."""
+        self.lost = [lt for lt in self.lost if frame - lt.ended <= self.cfg.reid.memory]
+        if not confirming:
+            return []
+        if self.cfg.association == "given":
+            of_person = {lt.person: i for i, lt in enumerate(self.lost)}
+            pairs = {j: of_person[t.person] for j, t in enumerate(confirming) if t.person in of_person}
+        else:
+            pairs = reid_assign(self.lost, [(t.profile, t.first_frame) for t in confirming], self.cfg.reid)
+        out = []
+        for j, t in enumerate(confirming):
+            rows, t.pending = t.pending, []
+            if j in pairs:
+                lt = self.lost[pairs[j]]
+                t.id = lt.id
+                t.profile.appearance = blend(lt.profile.appearance, t.profile.appearance, 0.5)
+                rows = [r for r in rows if r.frame > lt.last_row]
+            else:
+                t.id = self.next_id
+                self.next_id += 1
+            self.person_of[t.id] = t.person
+            if rows:
+                t.last_row = rows[-1].frame
+            out += [(t.id, r) for r in rows]
+        taken = set(pairs.values())
+        self.lost = [lt for i, lt in enumerate(self.lost) if i not in taken]
+        return out
+
+    def _record(self, t: Track, res: FrameResult, hit: bool, confirming: list[Track]) -> list[tuple[int, FrameResult]]:
+        """The rows to emit for ``res``: a confirmed track's at once; a tentative track's wait,
+        and when it reaches ``min_hits`` it joins ``confirming`` (ids are given after the frame's
+        association: ``_give_ids``)."""
         if hit:
             t.hits += 1
         if not t.confirmed:
             t.pending.append(res)
             if t.hits >= self.cfg.min_hits:
                 t.confirmed = True
-                t.id = self.next_id
-                self.person_of[t.id] = t.person
-                self.next_id += 1
-                rows, t.pending = t.pending, []
-                return [(t.id, r) for r in rows]
+                confirming.append(t)
             return []
+        t.last_row = res.frame
         return [(t.id, res)]
 
     # -- resume ------------------------------------------------------------------------------
@@ -289,9 +456,14 @@ class Tracker:
                     "person": t.person,
                     "filter": t.filt.state_dict(),
                     "pending": [row(r) for r in t.pending],
+                    "first_frame": t.first_frame,
+                    "last_row": t.last_row,
+                    "vanished": t.vanished,
+                    "profile": None if t.profile is None else t.profile.state_dict(),
                 }
                 for t in self.tracks
             ],
+            "lost": [lt.state_dict() for lt in self.lost],
         }
 
     def load_state_dict(self, sd: dict) -> None:
@@ -320,9 +492,14 @@ class Tracker:
                 confirmed=t["confirmed"],
                 pending=[row(r) for r in t["pending"]],
                 person=t.get("person"),
+                first_frame=t.get("first_frame", 0),
+                last_row=t.get("last_row", -1),
+                vanished=t.get("vanished", 0),
+                profile=None if t.get("profile") is None else Profile.from_state_dict(t["profile"]),
             )
             for t in sd["tracks"]
         ]
+        self.lost = [LostTrack.from_state_dict(d) for d in sd.get("lost", [])]
 
     def flush_pending(self) -> None:
         """Drop rows of tracks that never got confirmed (end of video)."""

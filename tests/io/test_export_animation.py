@@ -204,3 +204,15 @@ def test_export_refuses_a_file_that_is_not_a_tracks_file(tmp_path):
     r = run_cli("export", "bvh", bad, "-o", tmp_path / "out")  # gltf shares the command's code
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_track_with_a_gap_is_exported_as_one_animation_per_run(tracks_file):
+    from glopro_cli.io.animation import contiguous_parts
+    from glopro_cli.io.tracks_codec import decode_file
+
+    tid, tr = next(iter(decode_file(read_tracks(tracks_file)).items()))
+    assert [name for name, _ in contiguous_parts(tid, tr)] == [f"track{tid:03d}"]
+    keep = np.r_[0:5, 15 : len(tr)]  # as a re-identified track: no rows while its person was unseen
+    parts = contiguous_parts(tid, tr.select(keep))
+    assert [name for name, _ in parts] == [f"track{tid:03d}_part1", f"track{tid:03d}_part2"]
+    assert list(parts[0][1].frame_index) == list(tr.frame_index[:5]) and parts[1][1].frame_index[0] == tr.frame_index[15]
