@@ -88,8 +88,8 @@ class TrackerConfig:
     occluded: float = 0.3
     confirm_support: float = 0.3  # a hit counts towards confirmation from this landmark support (Detection.support)
     tentative_frames: int = 10  # a tentative track not confirmed within this many frames ends (an object, a blur)
-    duplicate_iou: float = 0.6  # an unmatched detection over a matched one by this IoU is a duplicate: no birth
-    duplicate_inside: float = 0.8  # ... or with this share of its box inside the matched one's
+    duplicate_iou: float = 0.6  # a detection over a stronger one by this IoU is a duplicate: dropped
+    duplicate_inside: float = 0.8  # ... or with this share of its box inside the stronger one's
     w_appearance: float = 1.0  # weight of the colour distance in the association cost
     reid: ReidConfig = field(default_factory=ReidConfig)
 
@@ -210,7 +210,7 @@ class Tracker:
     ) -> list[tuple[int, FrameResult]]:
         """Advance to ``frame`` (``image``: the RGB frame, needed by the hmr image model);
         returns the (track id, result) rows that became final."""
-        dets = [d for d in detections if d.score >= self.cfg.min_det_score]
+        dets = self._distinct([d for d in detections if d.score >= self.cfg.min_det_score])
         pose_ok = T_WC is not None and np.isfinite(T_WC).all()
         if pose_ok:
             if self.origin is None:
@@ -266,7 +266,7 @@ class Tracker:
                     res = FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np)
                     out += self._record(t, res, False, confirming)
                 survivors.append(t)
-        born = [i for i in usable if i not in set(det_of.values()) and not self._duplicate(i, det_of, det_boxes)]
+        born = [i for i in usable if i not in set(det_of.values())]
         if born:
             B = len(born)
             empty = FilterState.empty(B, self.model.cfg.motion.history)
@@ -316,15 +316,23 @@ class Tracker:
                     free[cols[b]] = False
         return det_of
 
-    def _duplicate(self, i: int, det_of: dict[int, int], det_boxes: np.ndarray) -> bool:
-        """Whether unmatched detection ``i`` repeats a matched one (the same person twice): they
-        overlap by ``duplicate_iou``, or it lies mostly inside it (a part of the same body)."""
-        if self.cfg.association != "cost" or not det_of:
-            return False
-        b, matched = det_boxes[i], det_boxes[list(det_of.values())]
-        inter = np.clip(np.minimum(b[2:], matched[:, 2:]) - np.maximum(b[:2], matched[:, :2]), 0, None).prod(1)
-        inside = inter / max(float((b[2] - b[0]) * (b[3] - b[1])), 1e-6)
-        return bool(((box_iou(b[None], matched) > self.cfg.duplicate_iou) | (inside > self.cfg.duplicate_inside)).any())
+    def _distinct(self, dets: list) -> list:
+        """The detections without duplicates: one that overlaps a stronger one by
+        ``duplicate_iou``, or lies mostly inside it (a part of the same body), is the same person
+        again (it would start a second track, or feed a ghost). Not with the "given" association."""
+        if self.cfg.association == "given" or len(dets) < 2:
+            return dets
+        kept: list = []
+        for d in sorted(dets, key=lambda d: -d.score * float(getattr(d, "support", 1.0))):
+            b = np.asarray(d.bbox, np.float64)
+            if kept:
+                others = np.stack([k.bbox for k in kept]).astype(np.float64)
+                inter = np.clip(np.minimum(b[2:], others[:, 2:]) - np.maximum(b[:2], others[:, :2]), 0, None).prod(1)
+                inside = inter / max(float((b[2] - b[0]) * (b[3] - b[1])), 1e-6)
+                if ((box_iou(b[None], others) > self.cfg.duplicate_iou) | (inside > self.cfg.duplicate_inside)).any():
+                    continue
+            kept.append(d)
+        return [d for d in dets if any(d is k for k in kept)]  # in the source's order
 
     def _should_be_seen(self, box: np.ndarray, det_boxes: np.ndarray) -> bool:
         """Whether a predicted box (4,) lies in the image and under no detected person's box

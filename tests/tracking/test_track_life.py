@@ -137,3 +137,12 @@ def test_the_lost_track_memory_survives_a_state_dict_round_trip(scene, gone_run)
     assert [r[:3] for r in rows] == [r[:3] for r in ref_rows]
     for a, b in zip(rows, ref_rows):
         assert np.array_equal(a[3], b[3]) and torch.equal(a[4], b[4])
+
+
+def test_a_detection_over_or_inside_a_stronger_one_is_the_same_person(scene):
+    tracker = Tracker(scene["model"], scene["body"], scene["K"])
+    a, b = _detections(scene, 0)[:2]  # two people
+    part = copy.copy(a)  # a second, weaker box on a part of a's body
+    x0, y0, x1, y1 = a.bbox
+    part.bbox, part.score = np.array([x0, y0, x1, 0.5 * (y0 + y1)]), 0.6 * a.score
+    assert tracker._distinct([part, a, b]) == [a, b]
