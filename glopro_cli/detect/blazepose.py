@@ -16,7 +16,7 @@ from .detection import Detection
 from .fetch import DETECTOR, FETCH_HINT, LANDMARKS, ensure_models
 from .landmarks import ROI_SCALE, Roi, decode_landmarks
 from .nms import iou, weighted_nms
-from .tiles import tile_regions
+from .tiles import TILE_OVERLAP, tile_regions
 
 NMS_IOU = 0.3
 MIN_LANDMARK_SCORE = 0.5  # the landmark model's pose flag: below it the ROI holds no person
@@ -27,7 +27,16 @@ MIN_SUPPORT = 0.2
 # tile side (true detections reach 0.66) is a part of someone the coarser levels see whole
 MAX_ROI_PER_TILE = 0.8
 DUPLICATE_IOU = 0.5  # two landmark boxes overlapping this much are one person
-DETECT_EVERY = 10  # with ROI tracking, still look for newcomers every this many frames
+# two ROIs on one person agree on the face (nose, eyes, ears, mouth) even where their boxes do
+# not (a ROI guesses the legs of an upper body differently): face centres closer than this share
+# of the smaller box's height are one person (measured: <= 0.11 on one person, >= 0.25 apart on
+# neighbours)
+FACE = slice(0, 11)
+DUPLICATE_FACE = 0.15
+# with ROI tracking, the detector's regions (the frame and its tiles) are spread over this many
+# frames, a share each frame: a newcomer is looked for everywhere once every DETECT_EVERY
+# frames, so (with the tracker's 3 hits to confirm) it has a track within 3 frames
+DETECT_EVERY = 2
 
 
 def _num_threads() -> int:
@@ -79,16 +88,30 @@ def _as_rgb(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a[..., :3])
 
 
+def _same_person(a: Detection, b: Detection) -> bool:
+    """Whether two landmark results describe one person (overlapping boxes or one face)."""
+    if iou(a.bbox, b.bbox)[0, 0] > DUPLICATE_IOU:
+        return True
+    h = min(a.bbox[3] - a.bbox[1], b.bbox[3] - b.bbox[1])
+    face_a, face_b = a.keypoints[FACE, :2].mean(0), b.keypoints[FACE, :2].mean(0)
+    return bool(np.linalg.norm(face_a - face_b) < DUPLICATE_FACE * h)
+
+
 class BlazePose:
     """BlazePose person detector + landmark model, for the frames of one video.
 
-    ``tiles``: ``"auto"`` (the whole frame plus overlapping tiles at scales down to 192 px when
-    the frame is larger than ~290 px, so people down to ~70 px tall are found), ``"off"`` (the
-    letterboxed frame only) or an int (smallest tile side in pixels). ``track_rois``: derive the
-    next frame's ROIs from this frame's landmarks (as BlazePose does on video) and run the
-    detector only every ``detect_every`` frames or when no track is confident; call
-    :meth:`reset` between videos. ``min_score``: detector score threshold. ``model_dir``: where
-    the .tflite files are (default: the user cache; fetched there on first use).
+    ``tiles``: ``"auto"`` (the whole frame plus overlapping tiles at scales down to 256 px when
+    the frame is larger than 384 px, so people down to ~55 px tall are found), ``"off"`` (the
+    letterboxed frame only) or an int (smallest tile side in pixels); ``tile_sides``: explicit
+    tile levels in pixels instead (``tiles.tile_regions``), ``tile_overlap`` the share of a
+    tile its neighbours overlap. ``track_rois``: derive the next frame's ROIs from this frame's
+    landmarks (as BlazePose does on video) and spread the detector's regions over
+    ``detect_every`` frames (region i runs on the frames k with k ≡ i mod ``detect_every``), so
+    that each frame costs a share of a full pass and every place is searched once every
+    ``detect_every`` frames; call :meth:`reset` between videos. ``min_score``: detector score
+    threshold; ``min_landmark_score`` and ``min_support``: the landmark model's pose flag and
+    heatmap support below which a ROI holds no person. ``model_dir``: where the .tflite files
+    are (default: the user cache; fetched there on first use).
     """
 
     def __init__(
@@ -99,6 +122,10 @@ class BlazePose:
         min_score: float = 0.5,
         model_dir: str | Path | None = None,
         detect_every: int = DETECT_EVERY,
+        min_support: float = MIN_SUPPORT,
+        min_landmark_score: float = MIN_LANDMARK_SCORE,
+        tile_sides: tuple[float, ...] | None = None,
+        tile_overlap: float = TILE_OVERLAP,
     ):
         if not (tiles in ("auto", "off") or (isinstance(tiles, int) and not isinstance(tiles, bool) and tiles >= 32)):
             raise GloProError(f"tiles must be 'auto', 'off' or a tile side of at least 32 pixels, got {tiles!r}")
@@ -121,12 +148,20 @@ class BlazePose:
         self.track_rois = track_rois
         self.min_score = min_score
         self.detect_every = max(1, int(detect_every))
+        self.min_support = float(min_support)
+        self.min_landmark_score = float(min_landmark_score)
+        self.tile_sides = None if tile_sides is None else tuple(float(t) for t in tile_sides)
+        self.tile_overlap = float(tile_overlap)
         self.reset()
 
     def reset(self) -> None:
-        """Forget the tracked ROIs (call between videos)."""
+        """Forget the tracked ROIs and restart the region schedule (call between videos)."""
         self._tracks: list[tuple[Roi, float]] = []
-        self._since_detect = 0
+        self._frame = 0
+
+    def regions(self, width: int, height: int) -> list[tuple[float, float, float]]:
+        """The detector's regions for a frame of this size: the frame first, then the tiles."""
+        return tile_regions(width, height, self.tiles, overlap=self.tile_overlap, sides=self.tile_sides)
 
     # -- detector ---------------------------------------------------------------------------
     def _detect_region(self, image: np.ndarray, region) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -146,8 +181,9 @@ class BlazePose:
         to_px = lambda p: origin + p * side  # noqa: E731
         return to_px(boxes[keep].reshape(-1, 2, 2)).reshape(-1, 4), to_px(kps[keep]), scores[keep]
 
-    def detect(self, image_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Person detector alone over the frame and its tiles, merged by weighted NMS at IoU 0.3.
+    def detect(self, image_rgb: np.ndarray, share: tuple[int, int] = (0, 1)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Person detector alone over the frame and its tiles, merged by weighted NMS at IoU 0.3;
+        ``share`` (j, n): only the regions i with i ≡ j mod n (the schedule of ROI tracking).
 
         Returns boxes (M, 4) (the detector's box, around the head), keypoints (M, 4, 2) (hip
         centre, full-body scale point, shoulder centre, upper-body scale point) and scores (M,),
@@ -155,8 +191,11 @@ class BlazePose:
         """
         image = _as_rgb(image_rgb)
         h, w = image.shape[:2]
-        parts = []
-        for i, (cx, cy, side) in enumerate(tile_regions(w, h, self.tiles)):
+        parts = [(np.zeros((0, 4)), np.zeros((0, 4, 2)), np.zeros(0))]
+        j, n = share
+        for i, (cx, cy, side) in enumerate(self.regions(w, h)):
+            if i % n != j % n:
+                continue
             b, k, s = self._detect_region(image, (cx, cy, side))
             if i > 0:  # a tile, not the whole frame
                 roi_size = 2.0 * ROI_SCALE * np.linalg.norm(k[:, 1] - k[:, 0], axis=-1)
@@ -182,32 +221,41 @@ class BlazePose:
         """People in one frame (HxWx3 uint8 RGB), best first, at most ``max_people``."""
         image = _as_rgb(image_rgb)
         candidates: list[tuple[Roi, float]] = list(self._tracks) if self.track_rois else []
-        if not candidates or self._since_detect >= self.detect_every - 1 or not self.track_rois:
-            boxes, kps, scores = self.detect(image)
-            candidates += [(Roi.from_alignment(k[0], k[1]), float(s)) for k, s in zip(kps, scores)]
-            self._since_detect = 0
-        else:
-            self._since_detect += 1
+        share = (self._frame, self.detect_every) if self.track_rois else (0, 1)
+        self._frame += 1
+        boxes, kps, scores = self.detect(image, share)
+        candidates += [(Roi.from_alignment(k[0], k[1]), float(s)) for k, s in zip(kps, scores)]
         found: list[Detection] = []
         for roi, score in candidates:
             if not (np.isfinite(roi.size) and roi.size > 4):
                 continue
             r = self.landmarks(image, roi)
             if (
-                r.score < MIN_LANDMARK_SCORE
-                or r.support < MIN_SUPPORT
+                r.score < self.min_landmark_score
+                or r.support < self.min_support
                 or not np.isfinite(r.keypoints).all()
                 or not np.isfinite(r.kp_cov).all()
             ):
                 continue
             xy = r.keypoints[:, :2]
             bbox = np.concatenate([xy.min(0), xy.max(0)])
-            found.append(Detection(bbox, score, r.keypoints, r.presence, r.kp_cov, landmark_score=r.score, alignment=r.alignment))
+            found.append(
+                Detection(
+                    bbox,
+                    score,
+                    r.keypoints,
+                    r.presence,
+                    r.kp_cov,
+                    landmark_score=r.score,
+                    support=r.support,
+                    alignment=r.alignment,
+                )
+            )
         # tracked and fresh ROIs on one person give overlapping landmark boxes: keep the surer one
         found.sort(key=lambda d: -d.landmark_score * d.score)
         kept: list[Detection] = []
         for d in found:
-            if kept and iou(d.bbox, np.stack([k.bbox for k in kept])).max() > DUPLICATE_IOU:
+            if any(_same_person(d, k) for k in kept):
                 continue
             kept.append(d)
             if len(kept) == self.max_people:

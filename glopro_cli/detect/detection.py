@@ -17,6 +17,9 @@ class Detection:
     [0, 1] in BlazePose order (``keypoints.BLAZEPOSE33``); presence (33,) in [0, 1];
     kp_cov (33, 2, 2) pixel² covariance of each keypoint (the "detector density" of the KL loss).
     landmark_score: the landmark model's pose flag (1.0 where no landmark model ran);
+    support: the fraction of the 33 landmarks whose heatmap is confident (``landmarks.
+    LandmarkResult.support``: near 0 on things that merely look like a person; 1.0 where no
+    landmark model ran);
     person: the ground-truth person index where the source knows it (3DPW), else None.
     """
 
@@ -26,6 +29,7 @@ class Detection:
     presence: np.ndarray
     kp_cov: np.ndarray
     landmark_score: float = 1.0
+    support: float = 1.0
     person: int | None = None
     alignment: np.ndarray | None = field(default=None, repr=False)  # (2, 2) points of the next ROI
     crop: np.ndarray | None = field(default=None, repr=False)  # (S, S, 3) uint8 virtual-camera crop, if the source has it

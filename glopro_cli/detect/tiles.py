@@ -32,20 +32,38 @@ def _axis_centres(length: int, side: float, overlap: float) -> np.ndarray:
 
 
 def tile_regions(
-    width: int, height: int, tiles="auto", min_tile: int = MIN_TILE, overlap: float = TILE_OVERLAP
+    width: int,
+    height: int,
+    tiles="auto",
+    min_tile: int = MIN_TILE,
+    overlap: float = TILE_OVERLAP,
+    sides: tuple[float, ...] | None = None,
 ) -> list[tuple[float, float, float]]:
     """Detector regions ``(cx, cy, side)`` for a ``width``×``height`` frame.
 
     ``tiles``: ``"off"`` the letterboxed frame only; ``"auto"`` the frame plus a pyramid of tile
     levels whose sides halve from the frame's long side down to ``min_tile`` (frames up to
     1.5 × ``min_tile`` get no tiles: the frame itself is that small); an int N: the same pyramid
-    down to tiles of N pixels. Coarse levels come first.
+    down to tiles of N pixels. ``sides``: these tile levels instead of the pyramid (pixels;
+    levels not smaller than the frame are left out). Coarse levels come first.
     """
     long_side = max(width, height)
     regions = [((width - 1) / 2.0, (height - 1) / 2.0, float(long_side))]
     if tiles == "off":
         return regions
-    smallest = float(min_tile if tiles == "auto" else int(tiles))
+    if sides is not None:
+        sides = sorted((float(s) for s in sides if s < long_side), reverse=True)
+    else:
+        sides = _pyramid(long_side, float(min_tile if tiles == "auto" else int(tiles)))
+    for s in sides:
+        for cy in _axis_centres(height, s, overlap):
+            for cx in _axis_centres(width, s, overlap):
+                regions.append((float(cx), float(cy), float(s)))
+    return regions
+
+
+def _pyramid(long_side: int, smallest: float) -> list[float]:
+    """Tile sides halving from ``long_side`` / 2 down to ``smallest``."""
     side = long_side / 2.0
     sides = []
     while side > smallest * 1.25:
@@ -53,8 +71,4 @@ def tile_regions(
         side /= 2.0
     if long_side > smallest * 1.5:
         sides.append(smallest)  # always end at the smallest tile so small people get their scale
-    for s in sides:
-        for cy in _axis_centres(height, s, overlap):
-            for cx in _axis_centres(width, s, overlap):
-                regions.append((float(cx), float(cy), float(s)))
-    return regions
+    return sides

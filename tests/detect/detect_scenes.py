@@ -14,8 +14,10 @@ from glopro_cli.synth.motion import generate_people
 from glopro_cli.synth.render import Background, Mesh, Renderer, person_face_colors
 
 
-def wide_shot(model, n_people: int = 4, size=(1280, 720), person_px: float = 80.0, seed: int = 0):
-    """A frame with ``n_people`` people about ``person_px`` tall spread across the view.
+def wide_shot(model, n_people: int = 4, size=(1280, 720), person_px: float = 80.0, seed: int = 0, hidden=()):
+    """A frame with ``n_people`` people about ``person_px`` tall spread across the view; the
+    people listed in ``hidden`` are left out of the image (not of the keypoints), so that two
+    calls give the frames before and after someone steps into view.
 
     Returns (image (H, W, 3) uint8 RGB, K Intrinsics, keypoints (P, 18, 2) OpenPose-18 pixels).
     """
@@ -32,14 +34,15 @@ def wide_shot(model, n_people: int = 4, size=(1280, 720), person_px: float = 80.
     zs = depth + rng.uniform(-1.0, 1.0, n_people)
     head_y = float((model.J_regressor[15] @ model.v_template)[1])
     meshes, kps = [], []
-    for p, x, z in zip(people, xs, zs):
+    for i, (p, x, z) in enumerate(zip(people, xs, zs)):
         with torch.inference_mode():
             posed = skin(model, p.state(torch.float32))
         k = 4  # one frame of the motion
         shift = np.array([x, 0.0, z]) - p.r_WH[k] * [1, 0, 1]
         v = posed.vertices[k].numpy().astype(np.float64) + shift
         colors = person_face_colors(model.weights, model.v_template, model.faces, head_y, rng)
-        meshes.append(Mesh(v, model.faces, colors))
+        if i not in hidden:
+            meshes.append(Mesh(v, model.faces, colors))
         j = openpose18_from_joints45(posed.joints[k].numpy().astype(np.float64)) + shift
         pc = j @ T_CW[:3, :3].T + T_CW[:3, 3]
         kps.append(np.stack([f * pc[:, 0] / pc[:, 2] + K.cx, f * pc[:, 1] / pc[:, 2] + K.cy], 1))

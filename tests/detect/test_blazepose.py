@@ -99,16 +99,18 @@ def test_tracked_rois_follow_a_person_without_the_detector(model_dir):
 
     img = skimage.data.astronaut()
     bp = BlazePose(track_rois=True, model_dir=model_dir, detect_every=100)
-    first = bp(img)
-    calls = {"n": 0}
-    real = bp.detect
-    bp.detect = lambda im: (calls.__setitem__("n", calls["n"] + 1), real(im))[1]
+    first = bp(img)  # frame 0: the whole letterboxed frame (region 0) finds her
+    ran = []
+    real = bp._detect_region
+    bp._detect_region = lambda im, region: (ran.append(region), real(im, region))[1]
     second = bp(img)
-    assert calls["n"] == 0 and len(second) == 1  # the tracked ROI was enough
+    assert ran == [bp.regions(512, 512)[1]]  # frame 1: one small tile, not where she is
+    assert len(second) == 1  # the tracked ROI was enough
     assert np.linalg.norm(second[0].keypoints[L["nose"], :2] - first[0].keypoints[L["nose"], :2]) < 15
     bp.reset()
+    ran.clear()
     bp(img)
-    assert calls["n"] == 1  # after reset the detector runs again
+    assert ran == [bp.regions(512, 512)[0]]  # after reset the schedule starts again
 
 
 def test_bad_images_and_options_are_one_line_errors(detector, model_dir):
