@@ -292,7 +292,8 @@ class Tracker:
         on the detections left (a duplicate detection's young track must not win its person's
         detections from the person's confirmed track). Where a track and a detection both have
         colours, their distance joins the cost, and past the re-identification gate rules the
-        pair out (people who cross or meet keep their ids)."""
+        pair out (people who cross or meet keep their ids); a track unseen for long (``_searching``)
+        needs colours that agree."""
         if not live or not usable:
             return {}
         C = self._cost(live, xi_M, [dets[i] for i in usable], sub_I)
@@ -302,6 +303,8 @@ class Tracker:
                 if ref is not None and det_apps[i] is not None and C[r, c] < INFEASIBLE:
                     a = bhattacharyya(ref, det_apps[i])
                     C[r, c] = INFEASIBLE if a > self.cfg.reid.gate_appearance else C[r, c] + self.cfg.w_appearance * a
+                elif self._searching(t):
+                    C[r, c] = INFEASIBLE  # no colours to tell: a new track and re-identification decide
         det_of: dict[int, int] = {}
         free = np.ones(len(usable), bool)
         for confirmed in (True, False):
@@ -389,20 +392,30 @@ class Tracker:
 
     def _give_ids(self, confirming: list[Track], frame: int) -> list[tuple[int, FrameResult]]:
         """Public ids for the tracks confirmed at this frame: a remembered track's, where one is
-        the same person (with the "given" association: the same GT person), else a new one.
-        Returns their rows so far (those after the remembered track's last row)."""
+        the same person (with the "given" association: the same GT person), else a new one. A
+        live track unseen for more than ``max_vanished`` frames is a candidate too: taken over,
+        it ends. Returns their rows so far (those after the remembered track's last row)."""
         self.lost = [lt for lt in self.lost if frame - lt.ended <= self.cfg.reid.memory]
         if not confirming:
             return []
+        searching = []
         if self.cfg.association == "given":
             of_person = {lt.person: i for i, lt in enumerate(self.lost)}
             pairs = {j: of_person[t.person] for j, t in enumerate(confirming) if t.person in of_person}
         else:
-            pairs = reid_assign(self.lost, [(t.profile, t.first_frame) for t in confirming], self.cfg.reid)
+            searching = [u for u in self.tracks if u.id >= 0 and u.profile is not None and self._searching(u)]
+            cands = self.lost + [LostTrack(u.id, u.profile, frame, u.last_row, u.person) for u in searching]
+            pairs = reid_assign(cands, [(t.profile, t.first_frame) for t in confirming], self.cfg.reid)
         out = []
         for j, t in enumerate(confirming):
             rows, t.pending = t.pending, []
-            if j in pairs:
+            if j in pairs and pairs[j] >= len(self.lost):  # a searching live track: it ends, the new one goes on
+                u = searching[pairs[j] - len(self.lost)]
+                self.tracks.remove(u)
+                t.id = u.id
+                t.profile.appearance = blend(u.profile.appearance, t.profile.appearance, 0.5)
+                rows = [r for r in rows if r.frame > u.last_row]
+            elif j in pairs:
                 lt = self.lost[pairs[j]]
                 t.id = lt.id
                 t.profile.appearance = blend(lt.profile.appearance, t.profile.appearance, 0.5)
@@ -417,6 +430,11 @@ class Tracker:
         taken = set(pairs.values())
         self.lost = [lt for i, lt in enumerate(self.lost) if i not in taken]
         return out
+
+    def _searching(self, t: Track) -> bool:
+        """A confirmed track unseen for longer than ``max_vanished`` frames (occluded or out of
+        view): it is found again by re-identification-grade evidence only."""
+        return t.confirmed and int(t.filt.misses[0]) > self.cfg.max_vanished
 
     def _record(self, t: Track, res: FrameResult, hit: bool, confirming: list[Track]) -> list[tuple[int, FrameResult]]:
         """The rows to emit for ``res``: a confirmed track's at once; a tentative track's wait,

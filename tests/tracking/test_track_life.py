@@ -146,3 +146,19 @@ def test_a_detection_over_or_inside_a_stronger_one_is_the_same_person(scene):
     x0, y0, x1, y1 = a.bbox
     part.bbox, part.score = np.array([x0, y0, x1, 0.5 * (y0 + y1)]), 0.6 * a.score
     assert tracker._distinct([part, a, b]) == [a, b]
+
+
+def test_a_person_back_from_out_of_view_takes_over_their_searching_track(scene):
+    # every predicted box counts as out of view (in_view > 1): person 0's track is predicted
+    # through a 30-frame gap (< max_age) and, unseen for more than max_vanished frames, is only
+    # found again by re-identification: the new track of person 0 takes its id, the old one ends
+    cfg = TrackerConfig(in_view=1.01)
+    tracker = Tracker(scene["model"], scene["body"], scene["K"], cfg)
+    gap = range(20, 50)
+    tracker, rows = _run(scene, 70, drop=gap, tracker=tracker)
+    ids = _person_ids(scene, rows)
+    assert len(ids[0]) == 1 and tracker.next_id == 2
+    (pid,) = ids[0]
+    frames = [k for tid, k, *_ in rows if tid == pid]
+    assert frames == list(range(frames[0], 70))  # predicted through the gap, then the new track's rows: once each
+    assert len([t for t in tracker.tracks if t.id == pid]) == 1
