@@ -39,6 +39,17 @@ OverwriteOpt = typer.Option(
 )
 
 
+def _ground(value: str):
+    """--ground, checked while parsing (auto | off | a,b,c,d)."""
+    from .options import parse_ground
+
+    try:
+        parse_ground(value)
+    except GloProError as e:
+        raise typer.BadParameter(str(e).removeprefix("--ground: ")) from None
+    return value
+
+
 def _tiles(value: str):
     """--tiles, checked while parsing (auto | off | N >= 32)."""
     from .options import parse_tiles
@@ -413,6 +424,13 @@ def track_cmd(
     max_age: int | None = typer.Option(
         None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."
     ),
+    ground: str = typer.Option(
+        "off",
+        "--ground",
+        callback=_ground,
+        help="The floor people stand on, a measurement of their depth: off, auto (estimated from their feet), "
+        "or a,b,c,d for the plane a x + b y + c z + d = 0 in the trajectory's world frame, normal up (e.g. 0,1,0,0).",
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
     overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -437,6 +455,7 @@ def track_cmd(
         tiles=tiles,
         max_people=max_people,
         max_age=max_age,
+        ground=ground,
         resume=resume,
         overwrite=overwrite,
     )
@@ -635,6 +654,7 @@ def eval_cmd(
     ),
     tracks: Path | None = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
     gt: Path | None = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
+    ground: str = typer.Option("off", "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
     overwrite: bool = typer.Option(
         True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."
@@ -660,6 +680,7 @@ def eval_cmd(
             gt,
             step=bar.step,
             cache_progress=bar.tasks,
+            ground=ground,
         )
         if not rows:
             raise GloProError("nothing was evaluated (no person with enough frames)")

@@ -149,7 +149,7 @@ class WorldContext:
     from the pelvis) and the ground plane in the filter's world coordinates (None: no ground,
     or not yet). Each step leaves here, for its rows: ``root_cov`` (B,3,3) the root position's
     full covariance in the camera frame, and ``evidence`` (rows, up axes (n,3), lowest foot
-    points (n,3) in W) of the observed persons, measured before the ground update (for a
+    points (n,3) in W) of the observed persons, placed at the image prior's root (for a
     :class:`~glopro_cli.models.ground.GroundEstimator`; None without a world frame)."""
 
     body: object
@@ -245,8 +245,8 @@ def _accumulate_shape(post, prev: BodyGaussian, xi_I, fuse: torch.Tensor, hold: 
 
 def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: FilterConfig, world: WorldContext):
     """The root position of the posteriors from the world root filter: predict every belief,
-    update it with the image prior's root where observed (a new person, or one whose image root
-    fails the gate, restarts from it), then with the ground for every row with an estimate."""
+    update it with the motion model's displacement and, where observed, the image prior's root
+    (a new person starts from it), then with the ground for every row with an estimate."""
     from ..body.joints import FOOT_IDS
     from ..body.lbs import joints45, pose_chain
     from ..geometry.rotations import quat_to_rotmat
@@ -268,12 +268,9 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
         b, _ = RF.velocity_measurement(b, (m_W - last_W).to(b.x.dtype), use, rc)
     if xi_I is not None and observed.any():
         rI, vI = xi_I.mean.r_CH, RF.root_var_C(xi_I.logvar)
-        cont = observed & has
-        restart = cont & (state.misses >= cfg.reacquire_gap)
-        gate = torch.where(restart, torch.full((B,), float("inf")), torch.full((B,), rc.gate_chi2))
-        upd, ok = RF.image_measurement(b, rI, vI, T, cont, rc, gate)
-        fresh = (observed & ~has) | (cont & ~ok)
-        b = RootBelief.where(fresh, RF.birth(rI, vI, T, rc), upd)
+        # no gate: the association already decided that the detection is this person's
+        upd, _ = RF.image_measurement(b, rI, vI, T, observed & has, rc, float("inf"))
+        b = RootBelief.where(observed & ~has, RF.birth(rI, vI, T, rc), upd)
     # the feet: offsets from the pelvis in W, from the posterior's posture and orientation
     m = post.mean
     j = joints45(world.body, pose_chain(world.body, m))
@@ -284,9 +281,12 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
     normal = ground.normal.to(off_W.dtype).expand_as(up_W) if ground is not None else up_W
     low = off_W[torch.arange(B), (off_W * normal[:, None]).sum(-1).argmin(1)]  # the lowest sole point
     world.evidence = None
-    if use_world:
+    if use_world and xi_I is not None:
+        # the ground's evidence is the image's alone (the belief already leans on the ground:
+        # fed back, the estimate would only confirm itself)
         rows = torch.nonzero(observed).flatten()
-        world.evidence = (rows, up_W[rows].double().numpy(), (b.x[rows, :3] + low[rows]).double().numpy())
+        img_W = (R @ xi_I.mean.r_CH[..., None])[..., 0] + T[:, :3, 3]
+        world.evidence = (rows, up_W[rows].double().numpy(), (img_W[rows] + low[rows]).double().numpy())
     if ground is not None:
         b, _ = RF.ground_measurement(b, low, world.ground, valid, rc)
     r_C, cov_C = RF.in_camera(b, T)

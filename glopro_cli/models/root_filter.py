@@ -24,7 +24,8 @@ depth bias s (7 numbers, full 7×7 covariance), updated by a Kalman filter:
   measurement linear in p (the foot's offset from the pelvis comes from the posture): it turns
   the feet of a person into depth.
 
-A measurement too far from the prediction (χ² gate) is not applied. The output is the root
+A ground measurement far from the prediction (beyond the χ² gate) counts with a noise grown in
+proportion (a bounded, Huber-like step). The output is the root
 position (and its 3×3 covariance) in the current camera frame; orientation, posture and shape
 stay with the learned filter. Frames are relative to the tracker's origin (float32 is enough).
 """
@@ -50,11 +51,15 @@ class RootFilterConfig:
     accel_sigma: float = 0.004  # m/frame² of velocity process noise (≈ 3.6 m/s² at 30 frames/s)
     birth_velocity_sigma: float = 0.05  # m/frame (1.5 m/s) for a new person
     lateral_floor: float = 0.01  # m: the least 1-σ across the ray an image measurement has
+    # the least 1-σ along the ray, relative to the distance: the image model's own depth σ is
+    # over-confident (0.10-0.16 m at 4-7 m, against errors of 0.25-0.45 m on validation sequences)
+    depth_floor: float = 0.08
     foot_sigma: float = 0.03  # m: the lowest foot point's height above the floor while standing or walking
     gate_chi2: float = 16.0  # a measurement farther than this (Mahalanobis²) from the prediction is skipped
     # the learned motion model's root displacement as a velocity measurement (its 1-σ, m/frame;
-    # 0: not used): it reads the gait, so it knows a standing person from a walking one
-    motion_velocity_sigma: float = 0.01
+    # 0: not used): it reads the gait, so it could tell a standing person from a walking one.
+    # Off: with the shipped motion model it made validation G-MPJPE worse (395 vs 293 mm at σ 0.01)
+    motion_velocity_sigma: float = 0.0
     motion_velocity_in_gaps: bool = False  # also while unobserved (the model then reads its own predictions)
 
 
@@ -97,12 +102,15 @@ def predict(b: RootBelief, cfg: RootFilterConfig) -> RootBelief:
     return RootBelief(b.x @ F.T, F @ b.P @ F.T + Q)
 
 
-def ray_variances(r_C: torch.Tensor, var_C: torch.Tensor, lateral_floor: float) -> tuple[torch.Tensor, torch.Tensor]:
+def ray_variances(r_C: torch.Tensor, var_C: torch.Tensor, cfg: RootFilterConfig) -> tuple[torch.Tensor, torch.Tensor]:
     """The variance along the ray (B,) and across it (B,) of a root at ``r_C`` (B,3) with the
-    diagonal camera-frame variances ``var_C`` (B,3): along the ray direction u, uᵀ diag(var) u;
-    across, the smaller of the two lateral (x, y) variances, at least ``lateral_floor``²."""
-    u = r_C / r_C.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    return (u * u * var_C).sum(-1), torch.minimum(var_C[:, 0], var_C[:, 1]).clamp_min(lateral_floor**2)
+    diagonal camera-frame variances ``var_C`` (B,3): along the ray direction u, uᵀ diag(var) u,
+    at least (``depth_floor`` × distance)²; across, the smaller of the two lateral (x, y)
+    variances, at least ``lateral_floor``²."""
+    dist = r_C.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+    u = r_C / dist
+    along = torch.maximum((u * u * var_C).sum(-1), (cfg.depth_floor * dist[:, 0]) ** 2)
+    return along, torch.minimum(var_C[:, 0], var_C[:, 1]).clamp_min(cfg.lateral_floor**2)
 
 
 def ray_covariance(r_C: torch.Tensor, along: torch.Tensor, across: torch.Tensor) -> torch.Tensor:
@@ -114,14 +122,20 @@ def ray_covariance(r_C: torch.Tensor, along: torch.Tensor, across: torch.Tensor)
     return along[:, None, None] * uu + across[:, None, None] * (eye - uu)
 
 
-def _update(b: RootBelief, H: torch.Tensor, z: torch.Tensor, R: torch.Tensor, mask: torch.Tensor, gate):
+def _update(b: RootBelief, H: torch.Tensor, z: torch.Tensor, R: torch.Tensor, mask: torch.Tensor, gate, robust: bool = False):
     """Kalman update of the rows ``mask`` with z = H x + noise(R): H (B,m,7), z (B,m), R (B,m,m).
-    Rows outside the gate (a float, or one per row) keep the prior. Returns the belief and which
-    rows were updated."""
+    Rows outside the gate (a float, or one per row) keep the prior; with ``robust`` they are
+    updated with R inflated by (Mahalanobis² / gate) instead. Returns the belief and which rows
+    were updated."""
     y = z - (H @ b.x[..., None])[..., 0]
     S = H @ b.P @ H.transpose(1, 2) + R
     Sinv = torch.linalg.inv(S)
     d2 = (y[:, None, :] @ Sinv @ y[..., None])[:, 0, 0]
+    if robust:  # Huber-like: beyond the gate the noise grows with the residual, the step stays bounded
+        R = R * torch.clamp(d2 / gate, min=1.0)[:, None, None]
+        S = H @ b.P @ H.transpose(1, 2) + R
+        Sinv = torch.linalg.inv(S)
+        gate = float("inf")
     ok = mask & (d2 <= gate)
     K = b.P @ H.transpose(1, 2) @ Sinv
     x = b.x + (K @ y[..., None])[..., 0]
@@ -136,7 +150,7 @@ def image_measurement(b, r_C, var_C, T_WC, mask, cfg: RootFilterConfig, gate=Non
     at the current p."""
     R_wc, t = T_WC[:, :3, :3], T_WC[:, :3, 3]
     z = (R_wc @ r_C[..., None])[..., 0] + t
-    along, across = ray_variances(r_C, var_C, cfg.lateral_floor)
+    along, across = ray_variances(r_C, var_C, cfg)
     cov = R_wc @ ray_covariance(r_C, cfg.white_fraction**2 * along, across) @ R_wc.transpose(1, 2)
     d = b.x[:, :3] - t  # from the camera centre to the believed root
     H = torch.zeros(r_C.shape[0], 3, DIM, dtype=r_C.dtype)
@@ -156,15 +170,21 @@ def velocity_measurement(b, v_W, mask, cfg: RootFilterConfig):
 
 
 def ground_measurement(b, foot_offset_W, plane, mask, cfg: RootFilterConfig):
-    """Update with "the lowest foot point is on the ground": nᵀ(p + o) = c, o (B,3) the lowest
-    foot point's offset from the pelvis in W, ``plane`` a :class:`~glopro_cli.models.ground.Plane`."""
+    """Update with "the lowest foot point is on the ground": nᵀ(p + (1 − s) o) = c, o (B,3) the
+    lowest foot point's offset from the pelvis in W as the image's body has it, ``plane`` a
+    :class:`~glopro_cli.models.ground.Plane`, linearised at s = 0 in o."""
     B = foot_offset_W.shape[0]
     n = plane.normal.to(foot_offset_W.dtype)
     H = torch.zeros(B, 1, DIM, dtype=foot_offset_W.dtype)
     H[:, 0, :3] = n
+    # the image's body is (1 + s) times too large along with its distance: the true foot is at
+    # p + o (1 − s), so the constraint follows the foot's own ray, not the pelvis's
+    H[:, 0, 6] = -(foot_offset_W @ n)
     z = (plane.offset - foot_offset_W @ n)[:, None]
     R = torch.full((B, 1, 1), plane.sigma**2 + cfg.foot_sigma**2, dtype=foot_offset_W.dtype)
-    return _update(b, H, z, R, mask, cfg.gate_chi2)
+    # robust, not gated: a person far off the ground (a bad first depth) is pulled in over a few
+    # frames; a person on stairs or jumping moves the belief by a bounded step only
+    return _update(b, H, z, R, mask, cfg.gate_chi2, robust=True)
 
 
 def birth(r_C, var_C, T_WC, cfg: RootFilterConfig) -> RootBelief:
@@ -176,7 +196,7 @@ def birth(r_C, var_C, T_WC, cfg: RootFilterConfig) -> RootBelief:
     x = torch.zeros(B, DIM, dtype=r_C.dtype)
     x[:, :3] = (R_wc @ r_C[..., None])[..., 0] + t
     d = x[:, :3] - t
-    along, across = ray_variances(r_C, var_C, cfg.lateral_floor)
+    along, across = ray_variances(r_C, var_C, cfg)
     var_s = (1 - cfg.white_fraction**2) * along / (d * d).sum(-1).clamp_min(1e-6)
     P = torch.zeros(B, DIM, DIM, dtype=r_C.dtype)
     white = R_wc @ ray_covariance(r_C, cfg.white_fraction**2 * along, across) @ R_wc.transpose(1, 2)

@@ -55,6 +55,7 @@ class TrackOptions:
     flush_every: int = 100
     max_age: int | None = None  # default: the filter's (models.filter.FilterConfig)
     min_hits: int = 3
+    ground: str = "off"  # auto | off | a,b,c,d (options.parse_ground)
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
@@ -143,6 +144,9 @@ def track_rows(results: list[FrameResult]) -> TrackRows:
         state=g.mean,
         var=g.var,
         T_WC=np.stack([r.T_WC for r in results]),
+        root_cov=torch.stack([torch.as_tensor(r.root_cov) for r in results])
+        if all(r.root_cov is not None for r in results)
+        else None,
     )
 
 
@@ -272,7 +276,11 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
     if model.cfg.image.kind != opts.image_model:
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
     life = FilterConfig() if opts.max_age is None else FilterConfig(max_age=opts.max_age)
-    tracker = Tracker(model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits), origin=origin)
+    from ..options import parse_ground
+
+    tracker = Tracker(
+        model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits, ground=parse_ground(opts.ground)), origin=origin
+    )
     meta = {
         "intrinsics": intrinsics_to_dict(K),
         "fps": fps,

@@ -30,10 +30,11 @@ from ..body.state import ErrSlices
 from ..detect.nms import iou as box_iou
 from ..geometry.camera import Intrinsics, project
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
-from ..models.filter import FilterConfig, FilterState, motion_prior
+from ..models.filter import FilterConfig, FilterState, WorldContext, motion_prior
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
+from ..models.ground import GroundEstimator, Plane
 from ..models.inputs import lift_input
 from .reid import LostTrack, Profile, ReidConfig, appearance, bhattacharyya, blend
 from .reid import assign as reid_assign
@@ -92,6 +93,9 @@ class TrackerConfig:
     duplicate_inside: float = 0.8  # ... or with this share of its box inside the stronger one's
     w_appearance: float = 1.0  # weight of the colour distance in the association cost
     reid: ReidConfig = field(default_factory=ReidConfig)
+    # the ground plane for the world root filter: "auto" (estimated from the tracked people's
+    # feet, models.ground), "off", or a models.ground.Plane in the trajectory's world frame
+    ground: object = "off"
 
 
 @dataclass
@@ -104,6 +108,7 @@ class FrameResult:
     keypoints2d: np.ndarray  # (33,3)
     posterior: BodyGaussian
     T_WC: np.ndarray  # (4,4), NaN when the frame has no pose
+    root_cov: np.ndarray | None = None  # (3,3) the root position's full covariance in the camera frame
 
 
 @dataclass
@@ -141,6 +146,8 @@ class Tracker:
         self.origin = None if origin is None else np.asarray(origin, np.float64).copy()
         self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
         self.lost: list[LostTrack] = []  # ended confirmed tracks, remembered for re-identification
+        self.world = WorldContext(body)
+        self.ground_estimator = GroundEstimator() if self.cfg.ground == "auto" else None
 
     # -- helpers ---------------------------------------------------------------------------------
     def _predicted_2d(self, g: BodyGaussian) -> tuple[np.ndarray, np.ndarray]:
@@ -245,7 +252,12 @@ class Tracker:
             observed = torch.tensor([r in det_of for r in range(L)])
             rows_I = [det_of.get(r, usable[0] if usable else 0) for r in range(L)]  # unobserved rows: ignored
             g_I = xi_I.map(lambda a: a[rows_I]) if det_of else None
-            post, valid, new = filter_step(self.model, state, g_I, observed, T_k.expand(L, 4, 4), self.cfg.filter, xi_M=xi_M)
+            self.world.ground = self._ground()
+            post, valid, new = filter_step(
+                self.model, state, g_I, observed, T_k.expand(L, 4, 4), self.cfg.filter, xi_M=xi_M, world=self.world
+            )
+            root_cov = self.world.root_cov
+            self._add_ground_evidence([t.confirmed for t in live])
             pred_rows = [r for r in range(L) if bool(valid[r]) and r not in det_of]
             boxes = dict(zip(pred_rows, self._predicted_2d(post.map(lambda a: a[pred_rows]))[1])) if pred_rows else {}
             for r, t in enumerate(live):
@@ -258,12 +270,13 @@ class Tracker:
                     continue
                 t.filt = new.rows([r])
                 g = post.map(lambda a, r=r: a[r : r + 1])
+                cov = None if root_cov is None else root_cov[r].numpy()
                 if r in det_of:
                     d = dets[det_of[r]]
-                    self._observe(t, frame, g, None, T_k, det_apps[det_of[r]])
-                    out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), self._hit(d), confirming)
+                    self._observe(t, frame, g, cov, T_k, det_apps[det_of[r]])
+                    out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 else:
-                    res = FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np)
+                    res = FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np, cov)
                     out += self._record(t, res, False, confirming)
                 survivors.append(t)
         born = [i for i in usable if i not in set(det_of.values())]
@@ -271,16 +284,19 @@ class Tracker:
             B = len(born)
             empty = FilterState.empty(B, self.model.cfg.motion.history)
             g_I = xi_I.map(lambda a: a[born])
+            self.world.ground = self._ground()
             post, _, new = filter_step(
-                self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter
+                self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter, world=self.world
             )
+            root_cov = self.world.root_cov
             for j, di in enumerate(born):
                 t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person, first_frame=frame)
                 self.next_key += 1
                 d = dets[di]
                 g = post.map(lambda a, j=j: a[j : j + 1])
-                self._observe(t, frame, g, None, T_k, det_apps[di])
-                out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np), self._hit(d), confirming)
+                cov = None if root_cov is None else root_cov[j].numpy()
+                self._observe(t, frame, g, cov, T_k, det_apps[di])
+                out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 survivors.append(t)
         self.tracks = survivors
         out += self._give_ids(confirming, frame)
@@ -436,6 +452,24 @@ class Tracker:
         view): it is found again by re-identification-grade evidence only."""
         return t.confirmed and int(t.filt.misses[0]) > self.cfg.max_vanished
 
+    def _ground(self):
+        """The ground plane in the filter's coordinates (relative to the origin), or None."""
+        g = self.cfg.ground
+        if isinstance(g, Plane):
+            return g.shifted(self.origin) if self.origin is not None else None
+        return self.ground_estimator.plane if self.ground_estimator is not None else None
+
+    def _add_ground_evidence(self, confirmed: list[bool]) -> None:
+        """The observed confirmed tracks' up axes and lowest foot points of the last filter step
+        into the ground estimate (tentative tracks may be on objects: they do not vote)."""
+        ev = self.world.evidence
+        if self.ground_estimator is None or ev is None or not len(ev[0]):
+            return
+        rows, up, feet = ev
+        keep = np.array([confirmed[int(r)] for r in rows], bool)
+        if keep.any():
+            self.ground_estimator.add(up[keep], feet[keep])
+
     def _record(self, t: Track, res: FrameResult, hit: bool, confirming: list[Track]) -> list[tuple[int, FrameResult]]:
         """The rows to emit for ``res``: a confirmed track's at once; a tentative track's wait,
         and when it reaches ``min_hits`` it joins ``confirming`` (ids are given after the frame's
@@ -465,6 +499,7 @@ class Tracker:
                 "keypoints2d": torch.as_tensor(r.keypoints2d),
                 "posterior": _gaussian_dict(r.posterior),
                 "T_WC": torch.as_tensor(r.T_WC),
+                **({} if r.root_cov is None else {"root_cov": torch.as_tensor(r.root_cov)}),
             }
 
         return {
@@ -473,6 +508,7 @@ class Tracker:
             "dropped_nonfinite": self.dropped_nonfinite,
             "last_T": self.last_T,
             "origin": None if self.origin is None else torch.as_tensor(self.origin),
+            "ground": None if self.ground_estimator is None else self.ground_estimator.state_dict(),
             "tracks": [
                 {
                     "key": t.key,
@@ -503,12 +539,15 @@ class Tracker:
                 d["keypoints2d"].numpy(),
                 _gaussian_from(d["posterior"]),
                 d["T_WC"].numpy(),
+                d["root_cov"].numpy() if "root_cov" in d else None,
             )
 
         self.next_key, self.next_id = sd["next_key"], sd["next_id"]
         self.dropped_nonfinite = sd["dropped_nonfinite"]
         self.last_T = sd["last_T"]
         self.origin = None if sd.get("origin") is None else sd["origin"].numpy().copy()
+        if self.ground_estimator is not None and sd.get("ground") is not None:
+            self.ground_estimator.load_state_dict(sd["ground"])
         self.tracks = [
             Track(
                 key=t["key"],

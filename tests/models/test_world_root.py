@@ -79,14 +79,18 @@ def test_the_ground_fixes_the_depth_of_a_person_too_far_along_the_ray():
     cfg = RF.RootFilterConfig()
     T = torch.eye(4)[None]
     r_true = torch.tensor([[0.0, 1.0, 5.0]])  # the camera at 1.9 m, y down; the pelvis 0.9 m above the floor
-    r_C = r_true * 1.12  # the image prior: 12 % too far
-    b = RF.birth(r_C, torch.tensor([[0.02**2, 0.02**2, 0.6**2]]), T, cfg)
+    r_C = r_true * 1.12  # the image prior: 12 % too far, frame after frame
+    var = torch.tensor([[0.02**2, 0.02**2, 0.6**2]])
     floor = parse_plane("0,-1,0,1.9")  # y = 1.9, normal up (−y)
-    foot = torch.tensor([[0.0, 0.9, 0.0]])  # the lowest sole point, 0.9 m below the pelvis
-    b, ok = RF.ground_measurement(b, foot, floor, torch.tensor([True]), cfg)
-    assert bool(ok[0])
+    foot = torch.tensor([[0.0, 0.9, 0.0]]) * 1.12  # the lowest sole point below the pelvis, at the image's scale
+    b = RF.birth(r_C, var, T, cfg)
+    for _ in range(20):
+        b, _ = RF.ground_measurement(b, foot, floor, torch.tensor([True]), cfg)
+        b, _ = RF.image_measurement(RF.predict(b, cfg), r_C, var, T, torch.tensor([True]), cfg)
+    b, _ = RF.ground_measurement(b, foot, floor, torch.tensor([True]), cfg)
     err = (RF.in_camera(b, T)[0] - r_true).norm()
-    assert err < 0.1 * (r_C - r_true).norm()
+    assert err < 0.15 * (r_C - r_true).norm()
+    assert abs(float(b.x[0, 6]) - 0.12) < 0.03  # the image's depth bias, learned
 
 
 def test_beta_variance_shrinks_over_a_track():
