@@ -24,6 +24,7 @@ observation. Life rules, each owned here (:class:`FilterConfig`):
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -154,6 +155,10 @@ class WorldContext:
 
     body: object
     ground: Plane | None = None
+    # carry the image's depth bias s: only where a ground can observe it (``--ground`` auto or a
+    # plane); without one, s and the depth along the ray cannot be told apart and s only drifts
+    # (validation: −1.1 m along the ray on a person, test G-MPJPE 1198 mm against 569 before)
+    depth_bias: bool = False
     root_cov: torch.Tensor | None = None
     evidence: tuple | None = None
 
@@ -251,7 +256,7 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
     from ..body.lbs import joints45, pose_chain
     from ..geometry.rotations import quat_to_rotmat
 
-    rc = cfg.root
+    rc = cfg.root if world.depth_bias else dataclasses.replace(cfg.root, white_fraction=1.0, bias_drift=0.0)
     B = state.batch
     use_world = model.cfg.motion.use_world
     T = T_k if use_world else torch.eye(4, dtype=T_k.dtype).expand(B, 4, 4)

@@ -146,7 +146,7 @@ class Tracker:
         self.origin = None if origin is None else np.asarray(origin, np.float64).copy()
         self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
         self.lost: list[LostTrack] = []  # ended confirmed tracks, remembered for re-identification
-        self.world = WorldContext(body)
+        self.world = WorldContext(body, depth_bias=self.cfg.ground != "off")
         self.ground_estimator = GroundEstimator() if self.cfg.ground == "auto" else None
 
     # -- helpers ---------------------------------------------------------------------------------
