@@ -61,6 +61,16 @@ class TrackOptions:
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
 
 
+def _tracker_config(cfg: TrackerConfig) -> dict:
+    """The tracker's config as JSON-ready values (a given ground plane as its a, b, c, d)."""
+    from ..models.ground import Plane
+
+    d = dataclasses.asdict(dataclasses.replace(cfg, ground="off"))
+    g = cfg.ground
+    d["ground"] = [*g.normal.tolist(), -g.offset] if isinstance(g, Plane) else g
+    return d
+
+
 def check_numbers(opts: TrackOptions) -> None:
     """Refuse the numeric options that would silently give wrong clocks (inf freezes the
     camera, NaN stores NaN timestamps, 0 used to mean "the container's")."""
@@ -292,7 +302,7 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
         "weights": weights.name,
         "weights_sha256": sha256_of(weights),
         "world_origin": origin.tolist(),
-        "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": dataclasses.asdict(tracker.cfg)},
+        "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": _tracker_config(tracker.cfg)},
         "inputs": fingerprints(_input_files(video, intrinsics, poses, opts)),
     }
     return _Run(
