@@ -201,7 +201,7 @@ def step(
         if predicting.any():
             post = BodyGaussian.where(predicting, predicted(xi_M, state, T_k, cfg), post)
     valid = observed | predicting
-    if cfg.accumulate_shape and has.any():
+    if cfg.accumulate_shape and has.any() and not model.cfg.motion.deterministic:  # no-cov: no variances to weigh by
         post = _accumulate_shape(post, state.history[-1], xi_I, observed & has, predicting)
     root = state.root
     if world is not None and cfg.root.enabled and not model.cfg.motion.deterministic:
