@@ -136,3 +136,26 @@ def track_args(clip, out, *extra) -> list:
 def track_clip(clip, out, *extra, **kw):
     """`glopro track` on a test clip (see :func:`track_args`)."""
     return run_cli(*track_args(clip, out, *extra), **kw)
+
+
+def tiny_splits(root, splits, frames: int = 30) -> None:
+    """Tiny one-person synthetic sequences under ``root``: ``splits`` [(split, seed, sequences)]."""
+    from glopro_cli.body.model import load_body_model
+    from glopro_cli.synth.scene import SynthConfig, make_sequence
+
+    body = load_body_model()
+    for split, seed, n in splits:
+        cfg = SynthConfig(
+            sequences=n,
+            frames=frames,
+            persons=1,
+            camera="static",
+            resolution=(160, 120),
+            seed=seed,
+            images=False,
+            occluders=0,
+            split=split,
+            prefix=split,
+        )
+        for i in range(n):
+            make_sequence(body, cfg, i, root, single=False)

@@ -11,10 +11,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..body.joints import N_SMPL_JOINTS
-from ..body.lbs import joints45, pose_chain, skin
+from ..body.joints import FOOT_IDS, N_SMPL_JOINTS
+from ..body.lbs import skin
 from ..body.model import BodyModel
-from ..body.propagation import joints45_points, propagate_points
 from ..body.state import ERR_DIM, BodyState, ErrSlices
 from ..data.observations import TrackObservations, load_observations
 from ..data.sequences import PersonTrack, load_tracks, sequence_files
@@ -26,46 +25,67 @@ from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.layers import mean_raw, raw_to_state
 from . import metrics as M
+from . import world_errors as W
 
-FOOT_IDS = (29, 30, 31, 32, 33, 34)  # toes and heels among the 45 joints
 J24 = N_SMPL_JOINTS  # the metrics' joints: SMPL's kinematic ones
 
 
 @dataclass
 class PersonPrediction:
-    """Camera-frame posteriors (N rows, NaN where none), observed (N,), seconds per frame."""
+    """Camera-frame posteriors (N rows, NaN where none), observed (N,), seconds per frame;
+    root_cov (N,3,3): the root position's full covariance in C where the tracker gives one (the
+    world root filter; NaN elsewhere), None when it gives none."""
 
     g: BodyGaussian
     observed: np.ndarray
     seconds_per_frame: float
+    root_cov: np.ndarray | None = None
 
 
 def predict_sequence(
-    model: GloPro, body: BodyModel, tracks: list[PersonTrack], obs: list[TrackObservations], crops: dict | None = None
+    model: GloPro,
+    body: BodyModel,
+    tracks: list[PersonTrack],
+    obs: list[TrackObservations],
+    crops: dict | None = None,
+    ground: str = "off",
 ) -> list[PersonPrediction]:
     """GloPro over one sequence with ground-truth association: the tracker of `glopro track`,
     fed each person's observations as detections that name their person (so association is
     given, every person is one track from its first observation), frame by frame.
     ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
-    counts as unobserved. Returns one prediction per person, in the order of ``tracks``."""
+    counts as unobserved; ``ground`` as `glopro track --ground`. Returns one prediction per
+    person, in the order of ``tracks``."""
+    from ..options import parse_ground
     from ..tracking.tracker import Tracker, TrackerConfig, tracking_numerics
 
     N, P = tracks[0].n_frames, len(tracks)
-    tracker = Tracker(model, body, tracks[0].intrinsics, TrackerConfig(min_hits=1, min_det_score=0.0, association="given"))
+    cfg = TrackerConfig(min_hits=1, min_det_score=0.0, association="given", ground=parse_ground(ground))
+    tracker = Tracker(model, body, tracks[0].intrinsics, cfg)
     rows: list[dict[int, BodyGaussian]] = [{} for _ in range(P)]
     observed = np.zeros((P, N), bool)
     T_WC = tracks[0].T_WC.numpy()
     t0 = time.perf_counter()
+    covs: list[dict[int, np.ndarray]] = [{} for _ in range(P)]
     with tracking_numerics():  # the float results of `glopro track`
-        _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed)
+        _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs)
     dt = (time.perf_counter() - t0) / max(N * P, 1)
     nan = BodyGaussian.nan(1)
-    return [PersonPrediction(BodyGaussian.cat([rows[p].get(k, nan) for k in range(N)]), observed[p], dt) for p in range(P)]
+    out = []
+    for p in range(P):
+        root_cov = None
+        if covs[p]:
+            root_cov = np.full((N, 3, 3), np.nan)
+            for k, c in covs[p].items():
+                root_cov[k] = c
+        out.append(PersonPrediction(BodyGaussian.cat([rows[p].get(k, nan) for k in range(N)]), observed[p], dt, root_cov))
+    return out
 
 
-def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed) -> None:
+def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs) -> None:
     """Each frame's observations as detections naming their person, through ``tracker``;
-    collects the posteriors into ``rows`` and ``observed`` per person."""
+    collects the posteriors into ``rows``, ``observed`` and the full root covariances into
+    ``covs`` per person."""
     from ..detect.detection import Detection
 
     for k in range(tracks[0].n_frames):
@@ -80,6 +100,8 @@ def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed) -> None:
             p = tracker.person_of[tid]
             rows[p][r.frame] = r.posterior
             observed[p, r.frame] = r.observed
+            if r.root_cov is not None:
+                covs[p][r.frame] = r.root_cov
 
 
 def predict_baseline(track: PersonTrack, obs: TrackObservations, height: float = 1.7) -> PersonPrediction:
@@ -153,25 +175,29 @@ def evaluate_person(
         else float("nan"),
         "seconds_per_frame": pred.seconds_per_frame,
     }
+    out.update(_world_error_columns(g.mean.r_CH, gt.r_CH, pj, gj, pred.observed[idx], idx))
     # for the trajectory plot: world roots and the root covariance rotated into the world
     Rw = T[:, :3, :3].double().numpy()
     var_r = g.var[:, ErrSlices.r_CH].double().numpy()
     out["_traj"] = (gj[:, 0], pj[:, 0], Rw @ (var_r[..., None] * Rw.transpose(0, 2, 1)))
     if calibrated:
-        # χ² is invariant to the frame: compare in the camera frame
-        with torch.inference_mode():
-            chain = pose_chain(body, g.mean.map(lambda a: a.float()))
-            mean, cov = propagate_points(body, chain, joints45_points(body, chain), g.var.float())
-            gt45 = joints45(gt_body, pose_chain(gt_body, gt.map(lambda a: a.float())))
-        err = gt45.double().numpy() - mean.double().numpy()
-        chi2 = M.chi2_values(err, cov.double().numpy() + 1e-10 * np.eye(3))
-        cov_levels = M.chi2_coverage(chi2)
-        out["chi2_mean"] = float(np.mean(chi2))
-        for lvl, v in cov_levels.items():
-            out[f"coverage{int(lvl * 100)}"] = v
+        # joints and root, observed and unobserved frames, and the 4,096-sample reference
+        from .calibration import calibration_columns
+
+        root_cov = None if pred.root_cov is None else pred.root_cov[idx]
+        out.update(calibration_columns(body, g, gt, pred.observed[idx], gt_body, root_cov=root_cov))
         e = gt.map(lambda a: a.double()).boxminus(g.mean.map(lambda a: a.double())).numpy()
         out["state_NLL"] = M.gaussian_nll(e, g.var.double().numpy())
-        out["_chi2"] = chi2
+    return out
+
+
+def _world_error_columns(pred_r_C, gt_r_C, pj: np.ndarray, gj: np.ndarray, observed: np.ndarray, frames: np.ndarray) -> dict:
+    """The depth report (observed frames), the feet against the true ground, and the unseen
+    frames against the two reference predictors (``eval.world_errors``)."""
+    out = W.depth_columns(pred_r_C.double().numpy(), gt_r_C.double().numpy(), observed)
+    feet = list(FOOT_IDS)
+    out["feet_height_mm"] = W.feet_height(pj[:, feet], gj[:, feet], W.up_axis(gj))
+    out.update(W.gap_columns(pj[:, :J24], gj[:, :J24], observed, frames))
     return out
 
 
@@ -183,9 +209,11 @@ def evaluate_split(
     observations: str = "landmarks",
     progress: Callable[[str], None] | None = None,
     gt_bodies: dict[str, BodyModel] | None = None,
+    ground: str = "off",
 ) -> list[dict]:
     """One row per sequence × person × variant (``None`` weights = the box baseline);
-    ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT."""
+    ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT; ``ground``
+    as `glopro track --ground`."""
     files = sequence_files(root, split)
     if not files:
         raise GloProError(f"no sequences under {root}/sequenceFiles/{split}")
@@ -213,7 +241,7 @@ def evaluate_split(
             if progress:
                 progress(f"{tracks[0].name} {name}")
             crops = crops_by_size[m.cfg.image.crop_size] if m.cfg.image.kind == "hmr" else None
-            preds[name] = predict_sequence(m, body, tracks, obs, crops)
+            preds[name] = predict_sequence(m, body, tracks, obs, crops, ground)
         for i, track in enumerate(tracks):
             for name in variants:
                 if name in models:
@@ -413,6 +441,7 @@ def run_evaluation(
     gt: Path | None = None,
     step: Callable[[str], None] | None = None,
     cache_progress=None,
+    ground: str = "off",
 ) -> list[dict]:
     """`glopro eval`: a tracks file against its GT sequence (``tracks`` and ``gt``), or the
     split of a 3DPW-layout dataset with GT boxes (the tracker with given association) or with
@@ -434,4 +463,4 @@ def run_evaluation(
     from ..data.caches import ensure_observations
 
     ensure_observations(root, [split], "landmarks", progress=cache_progress)
-    return evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies)
+    return evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies, ground=ground)

@@ -18,6 +18,8 @@ from .mesh import write_ply
 from .tracks_codec import decode_file
 
 COLORMAP = cv2.COLORMAP_TURBO
+# what the colour is, in every legend (PLY export, overlay video): one number per vertex
+COLOR_MEANING = "positional std (1-sigma, RMS over x y z: sqrt(tr(Sigma)/3))"
 
 
 def vertex_std(cov: torch.Tensor) -> torch.Tensor:
@@ -32,17 +34,28 @@ def colors_for(std: np.ndarray, vmax: float) -> np.ndarray:
     return bgr[:, ::-1].copy()
 
 
-def write_legend(path: Path, vmax: float) -> None:
-    """A colour bar from 0 to vmax (in cm), PNG."""
-    h, w = 300, 90
-    img = np.full((h + 40, w + 70, 3), 255, np.uint8)
-    ramp = cv2.applyColorMap(np.linspace(255, 0, h).astype(np.uint8)[:, None].repeat(w // 3, 1), COLORMAP)
-    img[20 : 20 + h, 10 : 10 + w // 3] = ramp
+def legend_image(vmax: float, h: int = 300) -> np.ndarray:
+    """A colour bar (BGR uint8) from 0 to vmax metres, labelled in cm, titled with what the
+    colour means (:data:`COLOR_MEANING`); the top is "vmax or more"."""
+    w = 30
+    img = np.full((h + 62, 190, 3), 255, np.uint8)
+    ramp = cv2.applyColorMap(np.linspace(255, 0, h).astype(np.uint8)[:, None].repeat(w, 1), COLORMAP)
+    top = 44
+    img[top : top + h, 10 : 10 + w] = ramp
+    font = cv2.FONT_HERSHEY_SIMPLEX
     for frac in (0.0, 0.25, 0.5, 0.75, 1.0):
-        y = int(20 + (1 - frac) * (h - 1))
-        cv2.line(img, (10 + w // 3, y), (16 + w // 3, y), (0, 0, 0), 1)
-        cv2.putText(img, f"{frac * vmax * 100:.1f} cm", (20 + w // 3, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
-    cv2.putText(img, "vertex std", (8, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+        y = int(top + (1 - frac) * (h - 1))
+        cv2.line(img, (10 + w, y), (16 + w, y), (0, 0, 0), 1)
+        more = " or more" if frac == 1.0 else ""
+        cv2.putText(img, f"{frac * vmax * 100:.1f} cm{more}", (20 + w, y + 4), font, 0.4, (0, 0, 0), 1)
+    for i, line in enumerate(("1-sigma position std", "of each vertex (cm),", "sqrt(tr(Sigma)/3)")):
+        cv2.putText(img, line, (8, 13 + 12 * i), font, 0.38, (0, 0, 0), 1)
+    return img
+
+
+def write_legend(path: Path, vmax: float) -> None:
+    """:func:`legend_image` as a PNG."""
+    img = legend_image(vmax)
     with atomic_path(path, suffix=".part.png") as tmp:
         if not cv2.imwrite(str(tmp), img):
             raise GloProError("cannot write the legend", path)
@@ -98,7 +111,7 @@ def export_ply(
             colors_for(std, scale),
             comments=[
                 f"glopro track {tid} frame {k} ({frame} frame, metres, {'observed' if observed else 'motion only'})",
-                f"vertex colour: positional std sqrt(tr(Sigma)/3), colormap turbo, 0 m .. {scale:.5f} m",
+                f"vertex colour: {COLOR_MEANING}, colormap turbo, 0 m .. {scale:.5f} m (one scale for every mesh of this export)",
                 f"std_min {std.min():.5f} std_max {std.max():.5f}",
             ],
         )

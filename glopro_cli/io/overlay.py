@@ -17,7 +17,7 @@ from ..errors import GloProError
 from ..geometry.camera import Intrinsics
 from . import video as video_io
 from .atomic import atomic_path
-from .exports import colors_for, vertex_std
+from .exports import colors_for, legend_image, vertex_std
 from .outputs import verify_video
 from .raster import Mesh, paint_meshes
 from .tracks_codec import TrackRows, decode_file
@@ -34,8 +34,10 @@ def render_overlay(
 ) -> int:
     """Write ``out`` (H.264 MP4, which browsers play; frames at the source's presentation
     times): each frame with the meshes of the tracks seen at that frame (camera
-    frame), faces coloured by the mean vertex std (turbo, 0 .. vmax m), unobserved (motion-only)
-    frames drawn lighter, ids at the head. Returns the number of frames written."""
+    frame), faces coloured by the mean vertex std (turbo, 0 .. vmax m, one scale for the whole
+    video), ids at the head (``#3 predicted`` on unobserved, motion-only frames: their colours stay
+    on the scale), and in the top-right corner the legend saying what the colour is (1-σ vertex
+    position std, cm). Returns the number of frames written."""
     info = video_io.probe(video)
     kd = data["attrs"]["intrinsics"]
     import json
@@ -49,6 +51,7 @@ def render_overlay(
         for r, k in enumerate(tr.frame_index):
             by_frame.setdefault(int(k), []).append((tid, tr, r))
     fps = float(data["attrs"].get("fps", info.fps or 30.0))
+    legend = _frame_legend(vmax, info.height)
     n = 0
     eye = np.eye(4)
     t0 = None
@@ -68,16 +71,17 @@ def render_overlay(
                         v, cov = propagate_vertices(body, row.state.map(lambda a: a.float()), row.var.float())
                     std = vertex_std(cov)[0].numpy()
                     face_c = colors_for(std[body.faces].mean(1), vmax).astype(float)
-                    if not tr.observed[r]:
-                        face_c = 0.5 * face_c + 0.5 * 255
                     verts = v[0].numpy().astype(np.float64)
                     paint_meshes(img, [Mesh(verts, body.faces, face_c)], K, eye, alpha=alpha)
                     head = verts[verts[:, 1].argmin()]
                     if head[2] > 0.1:
-                        labels.append((tid, *K.project(head)))
-                for tid, u, vv in labels:
-                    cv2.putText(img, f"#{tid}", (int(u) - 10, int(vv) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
+                        labels.append((f"#{tid}" if tr.observed[r] else f"#{tid} predicted", *K.project(head)))
+                for text, u, vv in labels:
+                    cv2.putText(img, text, (int(u) - 10, int(vv) - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
                 cv2.putText(img, f"frame {k}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1)
+                if legend is not None and legend.shape[1] + 8 <= img.shape[1]:
+                    lh, lw = legend.shape[:2]
+                    img[8 : 8 + lh, -lw - 8 : -8] = legend
                 writer.write(img, None if t is None or t0 is None else t - t0)
                 n += 1
                 if progress:
@@ -93,3 +97,13 @@ def render_overlay(
             raise GloProError(f"cannot write the video: {e}", out) from None
         verify_video(tmp, n, out)  # the container holds every frame and its last one decodes
     return n
+
+
+def _frame_legend(vmax: float, height: int) -> np.ndarray | None:
+    """The colour legend (RGB) sized to at most 40 % of the frame height (None: too small a
+    frame to read it)."""
+    img = legend_image(vmax)[..., ::-1]
+    f = min(1.0, 0.4 * height / img.shape[0])
+    if f < 0.3:
+        return None
+    return cv2.resize(img, (int(img.shape[1] * f), int(img.shape[0] * f)), interpolation=cv2.INTER_AREA)

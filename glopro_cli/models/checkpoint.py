@@ -1,6 +1,7 @@
 """GloPro checkpoints: the state dict and the resolved config as JSON, loadable with
 ``torch.load(weights_only=True)``; shipped weights in fp16; image-model variants that share one
-motion model and fusion."""
+motion model and fusion; the variance calibration of the emitted posteriors (identity when a
+checkpoint has none)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import torch
 
 from ..errors import GloProError
 from ..options import check_device
+from .calibration import VarianceCalibration
 from .glopro import GloPro, GloProConfig
 
 CHECKPOINT_FORMAT = "glopro-checkpoint"
@@ -43,8 +45,22 @@ def save_checkpoint(
         "shared": json.dumps(shared),
         "state_dict": sd,
         "extra": json.dumps(extra or {}),
+        "calibration": json.dumps(model.calibration.to_dict()),
     }
     with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
+
+
+def write_calibration(src: str | Path, dst: str | Path, calibration: VarianceCalibration) -> None:
+    """``src`` written to ``dst`` with ``calibration`` in place of its own, everything else as
+    it is (weights, fp16, the shared-parts reference: a sharing checkpoint needs its partner
+    beside ``dst`` too)."""
+    from ..io.atomic import atomic_path
+
+    load_checkpoint(src)  # a loadable GloPro checkpoint, or the reason why not
+    blob = torch.load(Path(src), map_location="cpu", weights_only=True)
+    blob["calibration"] = json.dumps(calibration.to_dict())
+    with atomic_path(Path(dst)) as tmp:
         torch.save(blob, tmp)
 
 
@@ -72,6 +88,7 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
             other = torch.load(src, map_location=map_location, weights_only=True)["state_dict"]
             sd.update({k: v.float() if v.is_floating_point() else v for k, v in other.items() if k.startswith(SHARED_PARTS)})
         model.load_state_dict(sd)
+        model.calibration = VarianceCalibration.from_dict(json.loads(blob.get("calibration", "null") or "null"))
     except GloProError:
         raise
     except pickle.UnpicklingError:

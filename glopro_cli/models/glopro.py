@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from torch import nn
 
+from .calibration import VarianceCalibration
 from .fusion import Fusion, FusionConfig
 from .image import ImageModelConfig, build_image_model
 from .motion import MotionModel, MotionModelConfig
@@ -48,3 +49,5 @@ class GloPro(nn.Module):
         self.image_model = build_image_model(self.cfg.image)
         self.motion_model = MotionModel(self.cfg.motion)
         self.fusion = Fusion(self.cfg.fusion)
+        # applied to the posteriors the tracker emits (models.calibration); fitted, not trained
+        self.calibration = VarianceCalibration()

@@ -474,6 +474,9 @@ class Tracker:
         """The rows to emit for ``res``: a confirmed track's at once; a tentative track's wait,
         and when it reaches ``min_hits`` it joins ``confirming`` (ids are given after the frame's
         association: ``_give_ids``)."""
+        # the emitted posterior gets the checkpoint's variance calibration for its regime (frames
+        # since the last observation); the filter's memory ``t.filt`` keeps the raw one
+        res.posterior, res.root_cov = self.model.calibration.apply_frame(res.posterior, t.filt.misses, res.root_cov)
         if hit:
             t.hits += 1
         if not t.confirmed:

@@ -1,17 +1,22 @@
 """The training objective of paper Eq. 15:
 
 L = L_NLL + λ_KL L_KL + λ_RP L_RP + λ_β ‖β‖²,   λ_KL = λ_RP = 1, λ_β = 0.001
+
+plus, optionally (weights 0 by default), the NLL of what the evaluation scores: the 45 joints'
+3D Gaussians propagated through J_L (Eq. 6-7) and the root position's Gaussian in W.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 
+from ..body.lbs import joints45, pose_chain
 from ..body.model import BodyModel
 from ..body.propagation import propagate_joints
-from ..body.state import BodyState
+from ..body.state import BodyState, ErrSlices
 from ..geometry.camera import project_gaussian
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
 from ..models.gaussian import BodyGaussian
@@ -23,6 +28,8 @@ class LossWeights:
     kl: float = 1.0
     rp: float = 1.0
     beta: float = 0.001
+    joints3d: float = 0.0  # NLL of the 45 propagated 3D joints (3x3 covariances), mean over joints
+    root_world: float = 0.0  # NLL of the root position in W (covariance R Σ_r Rᵀ)
 
 
 def nll(g: BodyGaussian, gt: BodyState, deterministic: bool = False) -> torch.Tensor:
@@ -32,6 +39,58 @@ def nll(g: BodyGaussian, gt: BodyState, deterministic: bool = False) -> torch.Te
     if deterministic:
         return (e * e).sum(-1)
     return (e * e * torch.exp(-g.logvar) + g.logvar).sum(-1)
+
+
+def point_nll(err: torch.Tensor, cov: torch.Tensor) -> torch.Tensor:
+    """``eᵀ Σ⁻¹ e + log det Σ`` of 3D points: err (…,3), cov (…,3,3) -> (…) (the form of
+    :func:`nll`)."""
+    cov = cov + 1e-8 * torch.eye(3, dtype=cov.dtype, device=cov.device)
+    L = torch.linalg.cholesky(cov)
+    z = torch.linalg.solve_triangular(L, err[..., None], upper=False)[..., 0]
+    return (z * z).sum(-1) + 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
+
+
+def joints_nll(body: BodyModel, g: BodyGaussian, gt: BodyState, deterministic: bool = False) -> torch.Tensor:
+    """(B,): the mean over the 45 joints of :func:`point_nll` of the GT joints under the joint
+    Gaussians propagated from ``g`` (the χ² the evaluation scores); ``deterministic``: ‖e‖²."""
+    mean, cov = propagate_joints(body, g.mean, g.var)
+    err = joints45(body, pose_chain(body, gt)) - mean
+    if deterministic:
+        return (err * err).sum(-1).mean(-1)
+    return point_nll(err, cov).mean(-1)
+
+
+def root_world_nll(g: BodyGaussian, gt: BodyState, T_WC: torch.Tensor | None = None, deterministic: bool = False) -> torch.Tensor:
+    """(B,): :func:`point_nll` of the GT root position in W (T_WC (B,4,4); None: in C). With
+    Σ_r diagonal and a rigid change of frame it equals the r_CH terms of :func:`nll`; it is a
+    separate weight on them."""
+    err = gt.r_CH - g.mean.r_CH
+    cov = torch.diag_embed(g.var[:, ErrSlices.r_CH])
+    if T_WC is not None:
+        R = T_WC[:, :3, :3].to(err.dtype)
+        err, cov = (R @ err[..., None])[..., 0], R @ cov @ R.transpose(-1, -2)
+    return (err * err).sum(-1) if deterministic else point_nll(err, cov)
+
+
+def evaluated_terms(
+    g: BodyGaussian, gt: BodyState, w: LossWeights, T_WC: torch.Tensor | None = None, deterministic: bool = False, body=None
+) -> torch.Tensor | float:
+    """``λ_J joints_nll + λ_W root_world_nll`` (B,), or 0.0 when both weights are 0 (the
+    default: nothing is computed). ``body``: the shipped body model unless given."""
+    out = 0.0
+    if w.joints3d:
+        out = out + w.joints3d * joints_nll(body or default_body(), g, gt, deterministic)
+    if w.root_world:
+        out = out + w.root_world * root_world_nll(g, gt, T_WC, deterministic)
+    return out
+
+
+@functools.cache
+def default_body() -> BodyModel:
+    """The shipped body model, loaded once (the motion and fusion stages get no body)."""
+    from ..body.model import load_body_model
+
+    return load_body_model()
 
 
 def gaussian_kl_2d(m_p, S_p, m_q, S_q) -> torch.Tensor:

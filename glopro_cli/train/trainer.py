@@ -29,9 +29,9 @@ from ..models.filter import FilterConfig, FilterState
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro, GloProConfig
-from .losses import LossWeights, beta_prior, nll, reprojection_terms
+from .losses import LossWeights, beta_prior, evaluated_terms, nll, reprojection_terms
 
-STAGES = ("image", "motion", "fusion", "end2end")
+STAGES = ("image", "motion", "fusion", "end2end", "calibrate")  # calibrate: train/calibrate.py, no gradients
 
 
 @dataclass
@@ -153,7 +153,7 @@ def motion_loss(model: GloPro, items, cfg: TrainConfig, gen: torch.Generator) ->
     for r in range(cfg.rollout):
         gt, T_k = _stack_states(items, M + r)
         xi_M = model.motion_model(hist, torch.stack(Ts, 1), T_k)
-        loss = loss + nll(xi_M, gt, deterministic=det).mean()
+        loss = loss + (nll(xi_M, gt, deterministic=det) + evaluated_terms(xi_M, gt, cfg.loss, T_k, det)).mean()
         unobserved = (r >= gap_start) & (r < gap_start + gap_len)
         nxt = BodyGaussian.where(unobserved, xi_M.detach(), noisy_posterior(gt, gen))
         hist = hist[1:] + [as_input(nxt)]
@@ -171,7 +171,8 @@ def image_loss(model: GloPro, body: BodyModel, batch, cfg: TrainConfig) -> tuple
     kl, rp = reprojection_terms(body, xi_I, K, kp, kp_cov, conf, scale, deterministic=det)
     l_b = beta_prior(xi_I).mean()
     w = cfg.loss
-    total = w.nll * l_nll + w.kl * kl.mean() + w.rp * rp.mean() + w.beta * l_b
+    l_3d = evaluated_terms(xi_I, gt, w, None, det, body)  # no camera pose here: the root in C (the same NLL)
+    total = w.nll * l_nll + w.kl * kl.mean() + w.rp * rp.mean() + w.beta * l_b + torch.as_tensor(l_3d).mean()
     return total, {"nll": l_nll.item(), "kl": kl.mean().item(), "rp": rp.mean().item(), "beta": l_b.item()}
 
 
@@ -194,7 +195,7 @@ def fusion_loss(model: GloPro, items, obs_by_track, cfg: TrainConfig, gen) -> to
         xi_I = model.image_model(o.image_input) if seen.any() else None
         post, valid, state = filter_step(model, state, xi_I, seen, T_k, fcfg)
         # windows start at a detection and are shorter than max_age: every row has a posterior
-        loss = loss + nll(post, gt, deterministic=det)[valid].sum() / B
+        loss = loss + (nll(post, gt, deterministic=det) + evaluated_terms(post, gt, cfg.loss, T_k, det))[valid].sum() / B
     return loss / cfg.window
 
 
@@ -227,7 +228,12 @@ def _average_gradients(params: list[torch.nn.Parameter], world: int) -> None:
 
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     """Run one stage; returns the checkpoint path. Under ``torchrun --nproc_per_node N`` the
-    processes share the work (per-rank data, averaged gradients); rank 0 writes the outputs."""
+    processes share the work (per-rank data, averaged gradients); rank 0 writes the outputs.
+    The calibrate stage fits the variance calibration of ``init`` on the validation split."""
+    if cfg.stage == "calibrate":
+        from .calibrate import fit_calibration
+
+        return fit_calibration(cfg, log)
     rank, world = _distributed()
     if rank != 0:
         log = lambda m: None  # noqa: E731

@@ -162,6 +162,9 @@ def test_exports_write_coloured_ply_meshes_and_smplx_npz(tracks_file, tmp_path):
     m = trimesh.load(plys[0], process=False)
     assert len(m.vertices) == 6890 and m.visual.vertex_colors.shape == (6890, 4)
     assert b"vertex colour: positional std" in plys[0].read_bytes()[:2000]
+    # one colour scale for the whole export, the legend's
+    scales = {next(ln for ln in p.read_bytes()[:2000].split(b"\n") if b"vertex colour" in ln) for p in plys}
+    assert len(scales) == 1 and b"one scale for every mesh" in scales.pop()
     r = run_cli("export", "npz", tracks_file, "--out", tmp_path / "p.npz")
     assert r.returncode == 0, r.stderr
     z = np.load(tmp_path / "p.npz")

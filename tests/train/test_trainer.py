@@ -4,32 +4,16 @@ filter step as inference (fusion windows), and writes loadable, resumable checkp
 import numpy as np
 import pytest
 import torch
+from helpers import tiny_splits
 
-from glopro_cli.body.model import load_body_model
 from glopro_cli.models.checkpoint import load_checkpoint
-from glopro_cli.synth.scene import SynthConfig, make_sequence
 from glopro_cli.train.trainer import TrainConfig, prepare_caches, train
 
 
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory):
     root = tmp_path_factory.mktemp("tiny")
-    body = load_body_model()
-    for split, seed in (("train", 5), ("val", 6)):
-        cfg = SynthConfig(
-            sequences=2,
-            frames=30,
-            persons=1,
-            camera="static",
-            resolution=(160, 120),
-            seed=seed,
-            images=False,
-            occluders=0,
-            split=split,
-            prefix=split,
-        )
-        for i in range(2):
-            make_sequence(body, cfg, i, root, single=False)
+    tiny_splits(root, (("train", 5, 2), ("val", 6, 2)))
     base = TrainConfig(data_root=str(root), observations="gt", batch=4, steps_per_epoch=2, epochs=1, window=8, rollout=3)
     assert prepare_caches(base, "gt") == 4
     assert prepare_caches(base, "gt") == 0  # cached
@@ -70,3 +54,14 @@ def test_resume_continues_after_the_last_epoch(tiny_data, tmp_path):
     assert any("after epoch 1" in m for m in logs)
     assert load_checkpoint(out)[1]["epoch"] == 2
     assert len((tmp_path / "m.csv").read_text().splitlines()) == 3
+
+
+@pytest.mark.parametrize("stage", ["image", "motion", "fusion"])
+def test_stages_train_with_the_3d_joint_and_world_root_terms(stage, tiny_data, tmp_path):
+    from glopro_cli.train.losses import LossWeights
+
+    _, base = tiny_data
+    out = tmp_path / f"{stage}.pt"
+    cfg = TrainConfig(**{**base.__dict__, "stage": stage, "out": str(out), "loss": LossWeights(joints3d=1.0, root_world=1.0)})
+    train(cfg, log=lambda m: None)
+    assert np.isfinite(float((tmp_path / f"{stage}.csv").read_text().splitlines()[1].split(",")[2]))

@@ -1,0 +1,161 @@
+"""Run-time variance calibration of the posteriors the tracker emits (not of the filter's memory:
+the recursion keeps the variances it was trained with).
+
+Per state block b (β; posture θ, one block per joint, whose calibration differs widely; root
+position r_CH, one block per camera axis: x lateral, y vertical, z depth, whose errors differ by
+an order of magnitude; root orientation q_CH) and per
+regime (the person observed at this frame, or predicted for 1-5, 6-15, 16-45 frames: the filter's
+``misses`` count), a monotone map of the log-variances
+
+    log σ'² = c + a + s (log σ² − c)
+
+(``a`` a log scale, ``s`` a slope about the pivot ``c``). ``s = 1`` is a plain variance scale
+``exp(a)``. Then the depth variance is added along the viewing ray, in each regime's proportion
+``k`` ≥ 0: ``σ'²_x += k (x/z)² σ'²_z`` (likewise y). A monocular depth error moves the root along
+its ray, so for a person off the optical axis it is also a lateral error (measured on validation:
+the x error correlates 0.95 with (x/z)·(depth error)); Σ is diagonal, so this is the most of that
+correlation a variance can carry. The identity (a = 0, s = 1, k = 0) is what a checkpoint without
+a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
+(``train/calibrate.py``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from ..body.state import N_BODY_JOINTS, ErrSlices
+from .gaussian import BodyGaussian
+
+THETA_BLOCKS = tuple(f"theta{j:02d}" for j in range(1, N_BODY_JOINTS + 1))  # SMPL joints 1..23
+BLOCKS = ("betas", *THETA_BLOCKS, "r_x", "r_y", "r_z", "q_CH")
+_t, _r = ErrSlices.theta.start, ErrSlices.r_CH.start
+BLOCK_SLICES = {
+    "betas": ErrSlices.betas,
+    **{name: slice(_t + 3 * j, _t + 3 * j + 3) for j, name in enumerate(THETA_BLOCKS)},
+    "r_x": slice(_r, _r + 1),
+    "r_y": slice(_r + 1, _r + 2),
+    "r_z": slice(_r + 2, _r + 3),
+    "q_CH": ErrSlices.q_CH,
+}
+# regime r holds the frames with EDGES[r-1] < misses <= EDGES[r] (0: observed); beyond the last
+# edge the filter has lost the person, so the last regime also takes anything further
+EDGES = (0, 5, 15, 45)
+
+
+def regime_names(edges: tuple[int, ...] = EDGES) -> list[str]:
+    """'observed', 'predicted 1-5', ... for the regimes of ``edges``."""
+    return ["observed"] + [f"predicted {lo + 1}-{hi}" for lo, hi in zip(edges[:-1], edges[1:])]
+
+
+def _ones(n: int, value: float) -> list[list[float]]:
+    return [[value] * len(BLOCKS) for _ in range(n)]
+
+
+@dataclass
+class VarianceCalibration:
+    """offset, slope, pivot: (regimes, blocks) nested lists (a, s, c above); ray: (regimes,) the
+    k above; ``fitted_on``: what the fit saw and reached (split, sequences, figures), for the
+    model card."""
+
+    edges: tuple[int, ...] = EDGES
+    offset: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))
+    slope: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 1.0))
+    pivot: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))
+    ray: list[float] = field(default_factory=lambda: [0.0] * len(EDGES))
+    fitted_on: dict = field(default_factory=dict)
+
+    @property
+    def is_identity(self) -> bool:
+        return (
+            all(a == 0.0 for r in self.offset for a in r)
+            and all(s == 1.0 for r in self.slope for s in r)
+            and all(k == 0.0 for k in self.ray)
+        )
+
+    def regime(self, misses: torch.Tensor) -> torch.Tensor:
+        """Regime index (B,) of frames ``misses`` (B,) frames after the last observation."""
+        edges = torch.as_tensor(self.edges[:-1], dtype=misses.dtype, device=misses.device)
+        return torch.bucketize(misses, edges, right=False).clamp_max(len(self.edges) - 1)
+
+    def apply(self, g: BodyGaussian, misses: torch.Tensor) -> BodyGaussian:
+        """``g`` (B) with calibrated variances; ``misses`` (B,) from the filter state (0 where the
+        person is observed at this frame). The mean is untouched."""
+        if self.is_identity:
+            return g
+        r = self.regime(misses)
+        params = (torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray))
+        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params))
+
+    def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, root_cov=None):
+        """:meth:`apply` for one emitted row, and its full root covariance (3,3) (the world root
+        filter's; None: none) with each axis scaled as its variance: ``ρ_i ρ_j Σ_ij`` with
+        ``ρ_i = σ'_i / σ_i``, so it stays the covariance whose diagonal the posterior carries."""
+        out = self.apply(g, misses)
+        if root_cov is None or out is g:
+            return out, root_cov
+        cov = torch.as_tensor(root_cov, dtype=torch.float64)[None]
+        return out, scaled_root_cov(cov, g.logvar.double(), out.logvar.double())[0].numpy()
+
+    def to_dict(self) -> dict:
+        return {
+            "edges": list(self.edges),
+            "blocks": list(BLOCKS),
+            "offset": self.offset,
+            "slope": self.slope,
+            "pivot": self.pivot,
+            "ray": self.ray,
+            "fitted_on": self.fitted_on,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> VarianceCalibration:
+        """From :meth:`to_dict`; ``None`` or ``{}`` (a checkpoint from before calibration): the identity."""
+        if not d:
+            return cls()
+        if d.get("blocks") != list(BLOCKS):
+            raise ValueError(f"calibration blocks {d.get('blocks')} are not {list(BLOCKS)}")
+        return cls(tuple(int(e) for e in d["edges"]), d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}))
+
+    def table(self) -> list[tuple[str, list[float], list[float], float]]:
+        """Per regime: its name, the variance scale exp(a) and the slope s of each block, and k."""
+        import math
+
+        rows = zip(regime_names(self.edges), self.offset, self.slope, self.ray)
+        return [(n, [math.exp(a) for a in off], list(sl), k) for n, off, sl, k in rows]
+
+
+def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k) -> torch.Tensor:
+    """The map of the module docstring, differentiable in its parameters: logvar (B,85), r_CH
+    (B,3) the root means; a, s, c (B,blocks) or (blocks,); k (B,) or a scalar."""
+    B = logvar.shape[0]
+    a, s, c = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS)) for x in (a, s, c))
+    k = torch.as_tensor(k, dtype=logvar.dtype).expand(B)
+    blocks = {}
+    for j, name in enumerate(BLOCKS):
+        cj = c[:, j : j + 1]
+        blocks[name] = cj + a[:, j : j + 1] + s[:, j : j + 1] * (logvar[:, BLOCK_SLICES[name]] - cj)
+    tan2 = (r_CH[:, :2] / r_CH[:, 2:3].abs().clamp_min(0.1)) ** 2  # (x/z)², (y/z)² of the ray
+    lateral = torch.cat([blocks["r_x"], blocks["r_y"]], -1).exp() + k[:, None] * tan2 * blocks["r_z"].exp()
+    blocks["r_x"], blocks["r_y"] = lateral[:, :1].log(), lateral[:, 1:].log()
+    return torch.cat([blocks[name] for name in BLOCKS], -1)  # BLOCKS tile the 85 in order
+
+
+def full_root_cov(logvar: torch.Tensor, root_cov: torch.Tensor | None = None) -> torch.Tensor:
+    """The root position's covariance (B,3,3): ``root_cov`` where given and finite, else the
+    diagonal of the posterior's log-variances (B,85)."""
+    diag = torch.diag_embed(logvar[:, ErrSlices.r_CH].exp())
+    if root_cov is None:
+        return diag
+    root_cov = torch.as_tensor(root_cov, dtype=logvar.dtype)
+    ok = torch.isfinite(root_cov).flatten(1).all(-1)
+    return torch.where(ok[:, None, None], root_cov, diag)
+
+
+def scaled_root_cov(root_cov: torch.Tensor, logvar: torch.Tensor, mapped: torch.Tensor) -> torch.Tensor:
+    """``root_cov`` (B,3,3) with axis i scaled by σ'_i / σ_i, from the log-variances before
+    (``logvar``) and after (``mapped``) the map (B,85)."""
+    S = ErrSlices.r_CH
+    rho = torch.exp(0.5 * (mapped[:, S] - logvar[:, S]))
+    return rho[:, :, None] * root_cov * rho[:, None, :]

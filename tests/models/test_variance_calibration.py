@@ -1,0 +1,96 @@
+"""The variance calibration: identity by default and for checkpoints without one, regimes by
+the frames since the last observation, a monotone map of the log-variances per block."""
+
+import json
+import math
+
+import torch
+
+from glopro_cli.body.state import ERR_DIM, BodyState, ErrSlices
+from glopro_cli.models.calibration import BLOCKS, VarianceCalibration
+from glopro_cli.models.checkpoint import load_checkpoint, save_checkpoint, write_calibration
+from glopro_cli.models.gaussian import BodyGaussian
+from glopro_cli.models.glopro import GloPro
+from glopro_cli.paths import weights_file
+
+
+def test_regimes_follow_the_misses_count():
+    cal = VarianceCalibration()
+    r = cal.regime(torch.tensor([0, 1, 5, 6, 15, 16, 45, 60]))
+    assert r.tolist() == [0, 1, 1, 2, 2, 3, 3, 3]
+
+
+def test_map_scales_each_block_and_keeps_the_mean():
+    cal = VarianceCalibration()
+    n = len(BLOCKS)
+    cal.offset = [[0.0] * n for _ in range(4)]
+    cal.slope = [[1.0] * n for _ in range(4)]
+    cal.pivot = [[0.0] * n for _ in range(4)]
+    b = {name: i for i, name in enumerate(BLOCKS)}
+    cal.offset[0][b["betas"]], cal.offset[0][b["r_z"]] = math.log(2.0), math.log(9.0)
+    cal.slope[0][b["theta05"]], cal.pivot[0][b["theta05"]] = 0.5, -2.0
+    g = BodyGaussian(BodyState.neutral(2, depth=3.0), torch.full((2, ERR_DIM), -4.0))
+    out = cal.apply(g, torch.tensor([0, 3]))
+    S = ErrSlices
+    assert torch.allclose(out.var[0, S.betas], 2 * g.var[0, S.betas])
+    assert torch.allclose(out.var[0, S.r_CH][2], 9 * g.var[0, S.r_CH][2])
+    assert torch.allclose(out.var[0, S.r_CH][:2], g.var[0, S.r_CH][:2])
+    theta = out.logvar[0, S.theta].reshape(23, 3)
+    assert torch.allclose(theta[4], torch.tensor(-2.0 + 0.5 * (-4.0 + 2.0)))  # joint 5, about the pivot
+    assert torch.allclose(theta[5], torch.tensor(-4.0))
+    assert torch.equal(out.logvar[1], g.logvar[1])  # regime 1: identity
+    assert torch.equal(out.mean.r_CH, g.mean.r_CH)
+
+
+def test_ray_term_adds_depth_variance_off_the_optical_axis():
+    cal = VarianceCalibration()
+    cal.ray = [1.0, 0.0, 0.0, 0.0]
+    mean = BodyState.neutral(2, depth=4.0)
+    mean.r_CH[1, 0] = 2.0  # the second person half a depth off axis: (x/z)² = 1/4
+    g = BodyGaussian(mean, torch.full((2, ERR_DIM), -4.0))
+    out = cal.apply(g, torch.tensor([0, 0]))
+    v, v0 = out.var[:, ErrSlices.r_CH], g.var[:, ErrSlices.r_CH]
+    torch.testing.assert_close(v[0], v0[0])  # on the axis nothing changes
+    torch.testing.assert_close(v[1, 0], v0[1, 0] + 0.25 * v0[1, 2])
+    torch.testing.assert_close(v[1, 1:], v0[1, 1:])
+
+
+def test_checkpoints_without_a_calibration_load_the_identity(tmp_path):
+    model, _ = load_checkpoint(weights_file("lift"))
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, GloPro(model.cfg))
+    blob = torch.load(path, weights_only=True)
+    del blob["calibration"]  # as written before calibration existed
+    torch.save(blob, path)
+    assert load_checkpoint(path)[0].calibration.is_identity
+
+
+def test_write_calibration_round_trips_and_keeps_everything_else(tmp_path):
+    cal = VarianceCalibration()
+    cal.offset = [[0.1 * (i + j) for j in range(len(BLOCKS))] for i in range(4)]
+    cal.ray = [0.5, 0.0, 0.0, 1.0]
+    cal.fitted_on = {"split": "val"}
+    src, dst = weights_file("lift"), tmp_path / "cal.pt"
+    write_calibration(src, dst, cal)
+    a, b = torch.load(src, weights_only=True), torch.load(dst, weights_only=True)
+    assert json.loads(b["calibration"]) == cal.to_dict()
+    assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in a["state_dict"])
+    assert b["state_dict"][next(iter(b["state_dict"]))].dtype == a["state_dict"][next(iter(a["state_dict"]))].dtype
+    assert load_checkpoint(dst)[0].calibration.to_dict() == cal.to_dict()
+
+
+def test_full_root_covariance_is_scaled_with_its_diagonal():
+    import numpy as np
+
+    cal = VarianceCalibration()
+    b = {name: i for i, name in enumerate(BLOCKS)}
+    cal.offset[0][b["r_x"]], cal.offset[0][b["r_z"]] = math.log(4.0), math.log(9.0)
+    cov = np.array([[0.04, 0.0, 0.03], [0.0, 0.01, 0.0], [0.03, 0.0, 0.09]])
+    logvar = torch.full((1, ERR_DIM), -4.0)
+    logvar[0, ErrSlices.r_CH] = torch.log(torch.as_tensor(np.diag(cov), dtype=torch.float32))
+    g = BodyGaussian(BodyState.neutral(1, depth=3.0), logvar)
+    out, cov2 = cal.apply_frame(g, torch.tensor([0]), cov)
+    np.testing.assert_allclose(np.diag(cov2), out.var[0, ErrSlices.r_CH].numpy(), rtol=1e-5)
+    corr = lambda c: c[0, 2] / np.sqrt(c[0, 0] * c[2, 2])  # noqa: E731
+    np.testing.assert_allclose(corr(cov2), corr(cov), rtol=1e-6)
+    np.testing.assert_allclose(cal.apply_frame(g, torch.tensor([3]), cov)[1], cov, rtol=1e-6)  # identity regime

@@ -1,0 +1,80 @@
+"""The calibrate stage fits on the validation split only, stores its map in the checkpoint, and
+the tracker applies it to the posteriors it emits, never to the filter's memory."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from helpers import tiny_splits
+
+from glopro_cli.body.model import load_body_model
+from glopro_cli.data.observations import load_observations
+from glopro_cli.data.sequences import load_tracks, sequence_files
+from glopro_cli.errors import GloProError
+from glopro_cli.eval.runner import predict_sequence
+from glopro_cli.models.calibration import BLOCKS, EDGES, VarianceCalibration
+from glopro_cli.models.checkpoint import load_checkpoint
+from glopro_cli.paths import weights_file
+from glopro_cli.train.calibrate import misses_of
+from glopro_cli.train.trainer import TrainConfig, prepare_caches, train
+
+
+@pytest.fixture(scope="module")
+def val_and_test(tmp_path_factory):
+    """Two tiny validation sequences and one test sequence under one root."""
+    root = tmp_path_factory.mktemp("cal")
+    tiny_splits(root, (("val", 6, 2), ("test", 7, 1)), frames=40)
+    prepare_caches(TrainConfig(data_root=str(root), observations="gt", train_split="test", val_split="val"), "gt")
+    return root
+
+
+def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_path, monkeypatch):
+    import glopro_cli.data.sequences as seqs
+
+    opened = []
+    real = seqs.load_tracks
+    monkeypatch.setattr(seqs, "load_tracks", lambda f, *a, **k: opened.append(f) or real(f, *a, **k))
+    out = tmp_path / "cal.pt"
+    cfg = TrainConfig(
+        stage="calibrate", data_root=str(val_and_test), observations="gt", init=str(weights_file("lift")), out=str(out)
+    )
+    assert train(cfg, log=lambda m: None) == out
+    test_names = {f.stem for f in sequence_files(val_and_test, "test")}
+    assert opened and all("/val/" in str(f) for f in opened)
+    model, _ = load_checkpoint(out)
+    cal = model.calibration
+    assert cal.fitted_on["split"] == "val" and cal.fitted_on["sequences"] == ["val_000", "val_001"]
+    assert not test_names & set(cal.fitted_on["sequences"])
+    assert not cal.is_identity
+    # the weights are the source's, untouched
+    src, _ = load_checkpoint(weights_file("lift"))
+    assert all(torch.equal(a, b) for a, b in zip(src.state_dict().values(), model.state_dict().values()))
+    with pytest.raises(GloProError, match="never on the test split"):
+        train(TrainConfig(**{**cfg.__dict__, "val_split": "test"}), log=lambda m: None)
+
+
+def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and_test):
+    body = load_body_model()
+    f = sequence_files(val_and_test, "val")[0]
+    tracks = load_tracks(f, body)
+    obs = [load_observations(val_and_test, t, "gt") for t in tracks]
+    obs[0].found[15:25] = False  # ten unobserved frames
+    model, _ = load_checkpoint(weights_file("lift"))
+    raw = predict_sequence(model, body, tracks, obs)[0]
+    cal = VarianceCalibration()
+    cal.offset = [[math.log(4.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]  # observed frames only, ×4
+    model.calibration = cal
+    out = predict_sequence(model, body, tracks, obs)[0]
+    seen = raw.observed
+    assert seen.sum() > 0 and (~seen[1:]).sum() == 10
+    assert torch.equal(out.g.mean.r_CH, raw.g.mean.r_CH)
+    assert torch.allclose(out.g.logvar[seen] - raw.g.logvar[seen], torch.tensor(math.log(4.0)), atol=1e-5)
+    # the predicted frames run on the raw memory: their variances are those of the identity run
+    pred = ~seen & torch.isfinite(raw.g.logvar).all(-1).numpy()
+    assert pred.sum() == 10 and torch.equal(out.g.logvar[pred], raw.g.logvar[pred])
+
+
+def test_misses_count_like_the_filter():
+    obs = np.array([True, False, False, True, False, True])
+    assert misses_of(obs).tolist() == [0, 1, 2, 0, 1, 0]

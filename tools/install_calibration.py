@@ -1,0 +1,50 @@
+"""Install a fitted variance calibration into the shipped weights: the calibration of a
+checkpoint written by `glopro train --stage calibrate` goes into ``weights/glopro_lift.pt`` (its
+weights stay as they are), and the checkpoints that share that file's motion model and fusion
+(``glopro_hmr.pt``) are re-pointed at its new sha256.
+
+    python tools/install_calibration.py runs/glopro_lift_calibrated.pt --weights weights/
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from glopro_cli.io.atomic import atomic_path
+from glopro_cli.models.checkpoint import load_checkpoint, write_calibration
+from glopro_cli.paths import sha256_of
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("calibrated", type=Path)
+    ap.add_argument("--weights", type=Path, default=Path("weights"))
+    ap.add_argument("--into", default="glopro_lift.pt", help="the shipped checkpoint that gets the calibration")
+    args = ap.parse_args()
+    target = args.weights / args.into
+    cal = load_checkpoint(args.calibrated)[0].calibration
+    sharing = []
+    for other in sorted(args.weights.glob("*.pt")):
+        blob = torch.load(other, map_location="cpu", weights_only=True)
+        shared = json.loads(blob.get("shared", "null") or "null")
+        if shared and shared["file"] == target.name:
+            load_checkpoint(other)  # loads with the old file: nothing is re-pointed that was broken
+            sharing.append((other, blob, shared))
+    write_calibration(target, target, cal)
+    for other, blob, shared in sharing:
+        blob["shared"] = json.dumps({**shared, "sha256": sha256_of(target)})
+        with atomic_path(other) as tmp:
+            torch.save(blob, tmp)
+        load_checkpoint(other)
+        print(f"re-pointed {other.name} at {target.name}")
+    print(
+        f"{target}: calibration of {args.calibrated} ({cal.fitted_on.get('split')}: {', '.join(cal.fitted_on.get('sequences', []))})"
+    )
+
+
+if __name__ == "__main__":
+    main()
