@@ -196,7 +196,9 @@ def synth(
 
 @app.command("train")
 def train_cmd(
-    config: Path = typer.Option(Path("configs/default.toml"), "--config", "-c", help="Training config (TOML)."),
+    config: Path | None = typer.Option(
+        None, "--config", "-c", help="Training config (TOML): a path, or a bundled one by name (default, hmr). [default: default]"
+    ),
     stage: Stage | None = typer.Option(None, "--stage", help="The training stage (overrides the config)."),
     dataset: Dataset = typer.Option(Dataset.synth, "--dataset", help="3DPW or the synthetic data (the layout is the same)."),
     root: Path | None = typer.Option(None, "--root", help="Dataset root (overrides data_root)."),
@@ -209,9 +211,10 @@ def train_cmd(
     print_config: bool = typer.Option(False, "--print-config", help="Print the resolved config as JSON on stdout and exit."),
 ):
     """Train GloPro's models stage by stage (checkpoints, CSV log, resume with --set resume=true)."""
-    from .config import parse_overrides
+    from .config import parse_overrides, resolve_config
     from .train.trainer import TrainConfig, run_training
 
+    config = resolve_config(config)
     overrides = parse_overrides(set_)
     if stage:
         overrides["stage"] = stage.value

@@ -11,6 +11,21 @@ from pathlib import Path
 
 from .errors import GloProError
 
+BUNDLED_CONFIGS = Path(__file__).parent / "configs"
+
+
+def resolve_config(config: str | Path | None) -> Path:
+    """A training config: ``None`` gives the bundled ``default.toml``; a path that exists is
+    itself; a bare name such as ``hmr`` or ``hmr.toml`` that is not a file here is the bundled
+    config of that name (``glopro_cli/configs/``), so `glopro train` runs from any directory."""
+    if config is None:
+        return BUNDLED_CONFIGS / "default.toml"
+    path = Path(config)
+    if path.exists() or len(path.parts) > 1:
+        return path
+    bundled = BUNDLED_CONFIGS / (path.name if path.suffix == ".toml" else f"{path.name}.toml")
+    return bundled if bundled.is_file() else path
+
 
 def parse_overrides(items: list[str]) -> dict:
     """``["a.b=1", "c=x"]`` -> ``{"a": {"b": 1}, "c": "x"}`` (TOML value syntax; bare words are

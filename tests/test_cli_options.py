@@ -62,6 +62,17 @@ def test_nested_set_overrides_resolve():
     assert cfg["model"]["image"]["kind"] == "lift"  # the rest keeps its defaults
 
 
+def test_bundled_configs_resolve_from_any_directory(tmp_path):
+    # run outside the repository: the default config and `-c hmr` are the package's own
+    r = run_cli("train", "--print-config", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["model"]["image"]["kind"] == "lift"
+    r = run_cli("train", "-c", "hmr", "--print-config", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["model"]["image"]["kind"] == "hmr"
+    _one_line(run_cli("train", "-c", "nonesuch", "--print-config", cwd=tmp_path), "nonesuch", "cannot read training config")
+
+
 @pytest.mark.parametrize(
     "item, needles",
     [
