@@ -236,15 +236,39 @@ def _bench_scaling(model, body) -> dict:
     return out
 
 
+def floor_seconds(video: Path, opts) -> tuple[float, int]:
+    """Seconds and frames of what `glopro track` cannot do without: decoding the video and the
+    detector with its landmark model (``opts``' tiles and people cap, its ROI state reset at
+    the same flush boundaries), over the same frames, with none of GloPro's own work."""
+    from ..detect.sources import BlazePoseSource, strongest
+    from ..io import video as video_io
+
+    src = BlazePoseSource(tiles=opts.tiles, max_people=opts.max_people)
+    n = 0
+    t0 = time.perf_counter()
+    for k, _t, image in video_io.frames(video):
+        if k % opts.flush_every == 0:
+            src.reset()
+        strongest(src(k, image), opts.max_people)
+        n += 1
+    return time.perf_counter() - t0, n
+
+
 def _bench_end_to_end(video: Path, weights: Path) -> dict:
-    """`glopro track` on the video with the real detector."""
+    """`glopro track` on the video with the real detector, and the floor under it (decode,
+    detector and landmarks alone over the same frames): their ratio is GloPro's own overhead."""
     from ..tracking.run import TrackOptions, run_track
 
     side = video.parent
+    opts = TrackOptions(weights=str(weights))
+    seconds, frames = floor_seconds(video, opts)
     with tempfile.TemporaryDirectory() as tmp:
-        s = run_track(video, Path(tmp) / "t.h5", side / "intrinsics.json", side / "traj.txt", TrackOptions(weights=str(weights)))
+        s = run_track(video, Path(tmp) / "t.h5", side / "intrinsics.json", side / "traj.txt", opts)
+    floor_fps = frames / seconds
     return {
+        "floor_fps": floor_fps,
         "end_to_end_fps": s["fps"],
+        "end_to_end_over_floor": s["fps"] / floor_fps,
         "end_to_end_frames": s["frames"],
         "end_to_end_person_frames_per_s": s["fps"] * (s["observed"] + s["predicted"]) / max(s["frames"], 1),
     }
