@@ -14,6 +14,7 @@ map is freed too.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,6 +32,7 @@ from ..eval.calibration import RELIABILITY_LEVELS
 from ..models.calibration import (
     BLOCK_SLICES,
     BLOCKS,
+    THETA_BLOCKS,
     VarianceCalibration,
     full_root_cov,
     mapped_logvar,
@@ -44,12 +46,18 @@ TOLERANCE = {0.5: 0.03, 0.95: 0.015}
 MIN_FRAMES = 60  # a regime with fewer validation frames takes the previous regime's map
 FIT_FRAMES = 800  # frames per regime the optimiser sees (a seeded subsample)
 STEPS = 200
-# how far each level's coverage may be off (the issue's acceptance bands at 50 and 95 %, 0.05
-# elsewhere): the objective weighs a level's squared gap by (0.05 / that)²
-LEVEL_TOLERANCE = {0.5: 0.08, 0.95: 0.03}
+# how far each level's coverage may be off (0.05 where not given; tighter in the tail, where
+# the errors are heavier than a Gaussian's): the objective weighs a level's squared gap by
+# (0.05 / that)²
+LEVEL_TOLERANCE = {0.5: 0.08, 0.95: 0.015, 0.99: 0.02}
 LEVEL_WEIGHTS = tuple((0.05 / LEVEL_TOLERANCE.get(lvl, 0.05)) ** 2 for lvl in RELIABILITY_LEVELS)
+# the coverage the fit aims for in the tail, above the level itself: fitted on some validation
+# sequences, the map covers the others' errors less well than its own (4-fold cross-validation
+# by sequence on 48 validation sequences, aiming at the levels: 95 % coverage 0.919 observed and
+# 0.908 unobserved on the held-out folds; see the model card)
+AIM = {0.9: 0.925, 0.95: 0.975, 0.99: 0.997}
 MAX_SLOPE = 4.0  # the monotone map's slope stays in 1/MAX_SLOPE .. MAX_SLOPE
-BLOCK_WEIGHT = 0.25  # weight of the per-block state coverage against the joints' and the root's
+BLOCK_WEIGHT = 0.1  # weight of each block's own coverage (the 23 θ joints share one) against the joints' and the root's
 TAU = 0.05  # width of the smooth step (in log χ²) of the differentiable coverage
 DOF = {"betas": 10, "r_x": 1, "r_y": 1, "r_z": 1}  # of each block's own χ² (θ joints, q_CH: 3)
 
@@ -157,7 +165,8 @@ def chi2_parts(x: Samples, logvar: torch.Tensor) -> dict[str, torch.Tensor]:
     return out
 
 
-def _quantiles(levels, dof: int) -> torch.Tensor:
+@functools.cache
+def _quantiles(levels: tuple, dof: int) -> torch.Tensor:
     from scipy.stats import chi2 as chi2_dist
 
     return torch.tensor([math.log(chi2_dist.ppf(p, dof)) for p in levels], dtype=torch.float64)
@@ -166,7 +175,7 @@ def _quantiles(levels, dof: int) -> torch.Tensor:
 def coverage(chi2: torch.Tensor, dof: int, levels=RELIABILITY_LEVELS, smooth: float = 0.0) -> torch.Tensor:
     """Coverage (L,) of χ² values at ``levels``; ``smooth`` > 0: a sigmoid step of that width in
     log χ² (differentiable)."""
-    q = _quantiles(levels, dof)
+    q = _quantiles(tuple(levels), dof)
     lx = chi2.reshape(-1).clamp_min(1e-12).log()[:, None]
     if smooth > 0:
         return torch.sigmoid((q[None] - lx) / smooth).mean(0)
@@ -176,12 +185,12 @@ def coverage(chi2: torch.Tensor, dof: int, levels=RELIABILITY_LEVELS, smooth: fl
 def objective(x: Samples, logvar: torch.Tensor, smooth: float = TAU) -> torch.Tensor:
     """Squared coverage gaps at the reliability levels: joints and root (weight 1), the blocks'
     own χ² (``BLOCK_WEIGHT``)."""
-    levels = torch.tensor(RELIABILITY_LEVELS, dtype=torch.float64)
+    levels = torch.tensor([AIM.get(lvl, lvl) for lvl in RELIABILITY_LEVELS], dtype=torch.float64)
     lw = torch.tensor(LEVEL_WEIGHTS, dtype=torch.float64)
     parts = chi2_parts(x, logvar)
     loss = 0.0
     for name, v in parts.items():
-        w = 1.0 if name in ("joints", "root") else BLOCK_WEIGHT
+        w = 1.0 if name in ("joints", "root") else BLOCK_WEIGHT / (len(THETA_BLOCKS) if name in THETA_BLOCKS else 1)
         dof = DOF.get(name, 3)  # joints and root: 3
         loss = loss + w * (lw * (coverage(v, dof, smooth=smooth) - levels) ** 2).sum()
     return loss

@@ -61,6 +61,7 @@ def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and
     obs = [load_observations(val_and_test, t, "gt") for t in tracks]
     obs[0].found[15:25] = False  # ten unobserved frames
     model, _ = load_checkpoint(weights_file("lift"))
+    model.calibration = VarianceCalibration()  # the shipped one is not the identity
     raw = predict_sequence(model, body, tracks, obs)[0]
     cal = VarianceCalibration()
     cal.offset = [[math.log(4.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]  # observed frames only, ×4
