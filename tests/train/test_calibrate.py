@@ -64,16 +64,34 @@ def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and
     model.calibration = VarianceCalibration()  # the shipped one is not the identity
     raw = predict_sequence(model, body, tracks, obs)[0]
     cal = VarianceCalibration()
-    cal.offset = [[math.log(4.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]  # observed frames only, ×4
+    # observed frames only, ×1/4 (so that the predicted rows' floor, the observed regime's map,
+    # stays under their own)
+    cal.offset = [[math.log(0.25)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]
     model.calibration = cal
     out = predict_sequence(model, body, tracks, obs)[0]
     seen = raw.observed
     assert seen.sum() > 0 and (~seen[1:]).sum() == 10
     assert torch.equal(out.g.mean.r_CH, raw.g.mean.r_CH)
-    assert torch.allclose(out.g.logvar[seen] - raw.g.logvar[seen], torch.tensor(math.log(4.0)), atol=1e-5)
+    assert torch.allclose(out.g.logvar[seen] - raw.g.logvar[seen], torch.tensor(math.log(0.25)), atol=1e-5)
     # the predicted frames run on the raw memory: their variances are those of the identity run
     pred = ~seen & torch.isfinite(raw.g.logvar).all(-1).numpy()
     assert pred.sum() == 10 and torch.equal(out.g.logvar[pred], raw.g.logvar[pred])
+
+
+def test_emitted_predictions_never_gain_certainty_at_a_regime_boundary(val_and_test):
+    body = load_body_model()
+    f = sequence_files(val_and_test, "val")[0]
+    tracks = load_tracks(f, body)
+    obs = [load_observations(val_and_test, t, "gt") for t in tracks]
+    obs[0].found[15:25] = False  # ten unobserved frames: misses 1-5, then 6-10
+    model, _ = load_checkpoint(weights_file("lift"))
+    cal = VarianceCalibration()
+    cal.offset = [[0.0] * len(BLOCKS), [math.log(8.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[2:]]  # 1-5: ×8
+    model.calibration = cal
+    out = predict_sequence(model, body, tracks, obs)[0]
+    gap = out.g.logvar[15:25]
+    assert (gap[1:] >= gap[:-1]).all()  # without the floor every block would drop ×8 at misses 6
+    assert torch.isfinite(gap).all()
 
 
 def test_misses_count_like_the_filter():
