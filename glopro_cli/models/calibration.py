@@ -85,21 +85,8 @@ class VarianceCalibration:
         if self.is_identity:
             return g
         r = self.regime(misses)
-        r_CH = g.mean.r_CH.to(g.logvar.dtype)
-
-        def mapped(regime: torch.Tensor) -> torch.Tensor:
-            params = (torch.as_tensor(x, dtype=g.logvar.dtype)[regime] for x in (self.offset, self.slope, self.pivot, self.ray))
-            return mapped_logvar(g.logvar, r_CH, *params)
-
-        out = mapped(r)
-        # a prediction never gains certainty: a predicted row takes the largest variance of the
-        # maps of its regime and every earlier one (each regime has its own map, which could
-        # step the emitted variance down where the regime changes; each map is increasing in
-        # σ, so while the raw variance grows, so does the emitted one)
-        for earlier in range(len(self.edges) - 1):
-            use = (r > earlier)[:, None]
-            out = torch.where(use, torch.maximum(out, mapped(torch.full_like(r, earlier))), out)
-        return BodyGaussian(g.mean, out)
+        params = (torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray))
+        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params))
 
     def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, root_cov=None):
         """:meth:`apply` for one emitted row, and its full root covariance (3,3) (the world root

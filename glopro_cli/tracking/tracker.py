@@ -18,6 +18,7 @@ memory, gets its id back.
 from __future__ import annotations
 
 import contextlib
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,6 +31,7 @@ from ..body.state import ErrSlices
 from ..detect.nms import iou as box_iou
 from ..geometry.camera import Intrinsics, project
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
+from ..models.calibration import scaled_root_cov
 from ..models.filter import FilterConfig, FilterState, WorldContext, motion_prior
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
@@ -124,6 +126,7 @@ class Track:
     last_row: int = -1  # the frame of the last row emitted
     vanished: int = 0  # unobserved frames in view and unoccluded since the last observation
     profile: Profile | None = None  # what re-identifies it (tracking.reid), from its observed frames
+    emitted_logvar: torch.Tensor | None = None  # (1,85) the last emitted (calibrated) row's
 
 
 class Tracker:
@@ -477,6 +480,9 @@ class Tracker:
         # the emitted posterior gets the checkpoint's variance calibration for its regime (frames
         # since the last observation); the filter's memory ``t.filt`` keeps the raw one
         res.posterior, res.root_cov = self.model.calibration.apply_frame(res.posterior, t.filt.misses, res.root_cov)
+        if int(t.filt.misses[0]) > 0 and t.emitted_logvar is not None:
+            res.posterior, res.root_cov = self._never_more_certain(res.posterior, res.root_cov, t.emitted_logvar)
+        t.emitted_logvar = res.posterior.logvar
         if hit:
             t.hits += 1
         if not t.confirmed:
@@ -487,6 +493,18 @@ class Tracker:
             return []
         t.last_row = res.frame
         return [(t.id, res)]
+
+    def _never_more_certain(self, g: BodyGaussian, root_cov, last: torch.Tensor):
+        """A predicted row's emitted variances: at least the last emitted row's, grown by the
+        filter's ``prediction_growth`` (β, one person's constant shape, is held, not grown).
+        Each calibration regime has its own map, so without this the emitted variance could
+        step down where the regime changes while the person is still unseen."""
+        floor = last + math.log1p(self.cfg.filter.prediction_growth)
+        floor[:, ErrSlices.betas] = last[:, ErrSlices.betas]
+        grown = torch.maximum(g.logvar, floor)
+        if root_cov is not None:
+            root_cov = scaled_root_cov(torch.as_tensor(root_cov)[None], g.logvar.double(), grown.double())[0].numpy()
+        return BodyGaussian(g.mean, grown), root_cov
 
     # -- resume ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -525,6 +543,7 @@ class Tracker:
                     "last_row": t.last_row,
                     "vanished": t.vanished,
                     "profile": None if t.profile is None else t.profile.state_dict(),
+                    "emitted_logvar": t.emitted_logvar,
                 }
                 for t in self.tracks
             ],
@@ -564,6 +583,7 @@ class Tracker:
                 last_row=t.get("last_row", -1),
                 vanished=t.get("vanished", 0),
                 profile=None if t.get("profile") is None else Profile.from_state_dict(t["profile"]),
+                emitted_logvar=t.get("emitted_logvar"),
             )
             for t in sd["tracks"]
         ]

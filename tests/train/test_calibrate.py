@@ -64,7 +64,7 @@ def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and
     model.calibration = VarianceCalibration()  # the shipped one is not the identity
     raw = predict_sequence(model, body, tracks, obs)[0]
     cal = VarianceCalibration()
-    # observed frames only, ×1/4 (so that the predicted rows' floor, the observed regime's map,
+    # observed frames only, ×1/4 (so that the predicted rows' floor, the last emitted row,
     # stays under their own)
     cal.offset = [[math.log(0.25)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]
     model.calibration = cal
