@@ -21,6 +21,7 @@ a calibration gets. Fitted on validation sequences by ``glopro train --stage cal
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -88,11 +89,20 @@ class VarianceCalibration:
         params = (torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray))
         return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params))
 
-    def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, root_cov=None):
+    def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, root_cov=None, last=None, growth: float = 0.0):
         """:meth:`apply` for one emitted row, and its full root covariance (3,3) (the world root
         filter's; None: none) with each axis scaled as its variance: ``ρ_i ρ_j Σ_ij`` with
-        ``ρ_i = σ'_i / σ_i``, so it stays the covariance whose diagonal the posterior carries."""
+        ``ρ_i = σ'_i / σ_i``, so it stays the covariance whose diagonal the posterior carries.
+        ``last`` (1,85): the previous emitted row's log-variances, for a predicted row (misses
+        > 0): its variances are at least those, grown by ``growth`` (β, one person's constant
+        shape, held). Each regime has its own map, so without this floor the emitted variance
+        could step down where the regime changes while the person is still unseen (the floor
+        compares the root's camera axes across frames: a bound, not a propagation)."""
         out = self.apply(g, misses)
+        if last is not None and int(misses.reshape(-1)[0]) > 0:
+            floor = last + math.log1p(growth)
+            floor[:, ErrSlices.betas] = last[:, ErrSlices.betas]
+            out = BodyGaussian(out.mean, torch.maximum(out.logvar, floor))
         if root_cov is None or out is g:
             return out, root_cov
         cov = torch.as_tensor(root_cov, dtype=torch.float64)[None]
@@ -120,8 +130,6 @@ class VarianceCalibration:
 
     def table(self) -> list[tuple[str, list[float], list[float], float]]:
         """Per regime: its name, the variance scale exp(a) and the slope s of each block, and k."""
-        import math
-
         rows = zip(regime_names(self.edges), self.offset, self.slope, self.ray)
         return [(n, [math.exp(a) for a in off], list(sl), k) for n, off, sl, k in rows]
 

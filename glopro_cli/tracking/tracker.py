@@ -18,7 +18,6 @@ memory, gets its id back.
 from __future__ import annotations
 
 import contextlib
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +30,6 @@ from ..body.state import ErrSlices
 from ..detect.nms import iou as box_iou
 from ..geometry.camera import Intrinsics, project
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
-from ..models.calibration import scaled_root_cov
 from ..models.filter import FilterConfig, FilterState, WorldContext, motion_prior
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
@@ -479,9 +477,10 @@ class Tracker:
         association: ``_give_ids``)."""
         # the emitted posterior gets the checkpoint's variance calibration for its regime (frames
         # since the last observation); the filter's memory ``t.filt`` keeps the raw one
-        res.posterior, res.root_cov = self.model.calibration.apply_frame(res.posterior, t.filt.misses, res.root_cov)
-        if int(t.filt.misses[0]) > 0 and t.emitted_logvar is not None:
-            res.posterior, res.root_cov = self._never_more_certain(res.posterior, res.root_cov, t.emitted_logvar)
+        # (a predicted row's emitted variances never fall below the last emitted row's)
+        res.posterior, res.root_cov = self.model.calibration.apply_frame(
+            res.posterior, t.filt.misses, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth
+        )
         t.emitted_logvar = res.posterior.logvar
         if hit:
             t.hits += 1
@@ -493,18 +492,6 @@ class Tracker:
             return []
         t.last_row = res.frame
         return [(t.id, res)]
-
-    def _never_more_certain(self, g: BodyGaussian, root_cov, last: torch.Tensor):
-        """A predicted row's emitted variances: at least the last emitted row's, grown by the
-        filter's ``prediction_growth`` (β, one person's constant shape, is held, not grown).
-        Each calibration regime has its own map, so without this the emitted variance could
-        step down where the regime changes while the person is still unseen."""
-        floor = last + math.log1p(self.cfg.filter.prediction_growth)
-        floor[:, ErrSlices.betas] = last[:, ErrSlices.betas]
-        grown = torch.maximum(g.logvar, floor)
-        if root_cov is not None:
-            root_cov = scaled_root_cov(torch.as_tensor(root_cov)[None], g.logvar.double(), grown.double())[0].numpy()
-        return BodyGaussian(g.mean, grown), root_cov
 
     # -- resume ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
