@@ -291,7 +291,9 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
         # fed back, the estimate would only confirm itself)
         rows = torch.nonzero(observed).flatten()
         img_W = (R @ xi_I.mean.r_CH[..., None])[..., 0] + T[:, :3, 3]
-        world.evidence = (rows, up_W[rows].double().numpy(), (img_W[rows] + low[rows]).double().numpy())
+        # the true sole lies ``sole_clearance`` below the posture's (along the body's up axis)
+        feet = img_W[rows] + low[rows] - rc.sole_clearance * up_W[rows]
+        world.evidence = (rows, up_W[rows].double().numpy(), feet.double().numpy())
     if ground is not None:
         b, _ = RF.ground_measurement(b, low, world.ground, valid, rc)
     r_C, cov_C = RF.in_camera(b, T)

@@ -55,6 +55,13 @@ class RootFilterConfig:
     # over-confident (0.10-0.16 m at 4-7 m, against errors of 0.25-0.45 m on validation sequences)
     depth_floor: float = 0.08
     foot_sigma: float = 0.03  # m: the lowest foot point's height above the floor while standing or walking
+    # m: how far the estimated posture's lowest sole point sits above the true one (along the
+    # up axis, the pelvis held). The lift model's legs regress towards a less extended mean
+    # posture: on validation sequences its lowest sole point is 2.4-6.8 cm (mean 5.0) short of
+    # the true one (scaled to the image's body size); taken as 0, the ground holds the pelvis too
+    # low, which along a downward ray is too far (+152 mm along the ray with the known floor on
+    # val_000-007). Fitted on validation with the filter (see weights/README.md).
+    sole_clearance: float = 0.035
     gate_chi2: float = 16.0  # a measurement farther than this (Mahalanobis²) from the prediction is skipped
     # the learned motion model's root displacement as a velocity measurement (its 1-σ, m/frame;
     # 0: not used): it reads the gait, so it could tell a standing person from a walking one.
@@ -170,9 +177,10 @@ def velocity_measurement(b, v_W, mask, cfg: RootFilterConfig):
 
 
 def ground_measurement(b, foot_offset_W, plane, mask, cfg: RootFilterConfig):
-    """Update with "the lowest foot point is on the ground": nᵀ(p + (1 − s) o) = c, o (B,3) the
-    lowest foot point's offset from the pelvis in W as the image's body has it, ``plane`` a
-    :class:`~glopro_cli.models.ground.Plane`, linearised at s = 0 in o."""
+    """Update with "the lowest foot point is on the ground": nᵀ(p + (1 − s) o) = c + h, o (B,3)
+    the lowest foot point's offset from the pelvis in W as the estimated body has it, h the
+    posture's ``sole_clearance``, ``plane`` a :class:`~glopro_cli.models.ground.Plane`,
+    linearised at s = 0 in o."""
     B = foot_offset_W.shape[0]
     n = plane.normal.to(foot_offset_W.dtype)
     H = torch.zeros(B, 1, DIM, dtype=foot_offset_W.dtype)
@@ -180,7 +188,7 @@ def ground_measurement(b, foot_offset_W, plane, mask, cfg: RootFilterConfig):
     # the image's body is (1 + s) times too large along with its distance: the true foot is at
     # p + o (1 − s), so the constraint follows the foot's own ray, not the pelvis's
     H[:, 0, 6] = -(foot_offset_W @ n)
-    z = (plane.offset - foot_offset_W @ n)[:, None]
+    z = (plane.offset + cfg.sole_clearance - foot_offset_W @ n)[:, None]
     R = torch.full((B, 1, 1), plane.sigma**2 + cfg.foot_sigma**2, dtype=foot_offset_W.dtype)
     # robust, not gated: a person far off the ground (a bad first depth) is pulled in over a few
     # frames; a person on stairs or jumping moves the belief by a bounded step only

@@ -76,7 +76,7 @@ def test_triangulation_narrows_depth_when_the_camera_moves_sideways_and_not_when
 
 
 def test_the_ground_fixes_the_depth_of_a_person_too_far_along_the_ray():
-    cfg = RF.RootFilterConfig()
+    cfg = RF.RootFilterConfig(sole_clearance=0.0)  # the posture's sole is the true one here
     T = torch.eye(4)[None]
     r_true = torch.tensor([[0.0, 1.0, 5.0]])  # the camera at 1.9 m, y down; the pelvis 0.9 m above the floor
     r_C = r_true * 1.12  # the image prior: 12 % too far, frame after frame
@@ -91,6 +91,30 @@ def test_the_ground_fixes_the_depth_of_a_person_too_far_along_the_ray():
     err = (RF.in_camera(b, T)[0] - r_true).norm()
     assert err < 0.15 * (r_C - r_true).norm()
     assert abs(float(b.x[0, 6]) - 0.12) < 0.03  # the image's depth bias, learned
+
+
+def _depth_error_with_short_legs(clearance: float) -> float:
+    """A person 5 m ahead whose estimated posture holds the lowest sole 5 cm short of the true
+    one (legs less extended than they are); the image's depth is right. The depth error (m)
+    after 20 frames with the known floor."""
+    cfg = RF.RootFilterConfig(sole_clearance=clearance)
+    T = torch.eye(4)[None]
+    r_true = torch.tensor([[0.0, 1.0, 5.0]])  # the camera at 1.9 m, y down; the pelvis 0.9 m above the floor
+    var = torch.tensor([[0.02**2, 0.02**2, 0.6**2]])
+    floor = parse_plane("0,-1,0,1.9")
+    foot = torch.tensor([[0.0, 0.85, 0.0]])  # the estimated sole: 0.85 m below the pelvis, the true one 0.9
+    b = RF.birth(r_true, var, T, cfg)
+    for _ in range(20):
+        b, _ = RF.ground_measurement(b, foot, floor, torch.tensor([True]), cfg)
+        b, _ = RF.image_measurement(RF.predict(b, cfg), r_true, var, T, torch.tensor([True]), cfg)
+    b, _ = RF.ground_measurement(b, foot, floor, torch.tensor([True]), cfg)
+    return float((RF.in_camera(b, T)[0] - r_true).norm())
+
+
+def test_the_sole_clearance_keeps_short_estimated_legs_from_pushing_a_person_away():
+    biased, corrected = _depth_error_with_short_legs(0.0), _depth_error_with_short_legs(0.05)
+    assert biased > 0.1  # 5 cm too low on a ray that drops 0.9 m over 5 m: up to 0.28 m too far
+    assert corrected < 0.1 * biased
 
 
 def test_beta_variance_shrinks_over_a_track():
