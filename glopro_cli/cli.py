@@ -428,7 +428,7 @@ def track_cmd(
         None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."
     ),
     ground: str = typer.Option(
-        "off",
+        "auto",
         "--ground",
         callback=_ground,
         help="The floor people stand on, a measurement of their depth: off, auto (estimated from their feet), "
@@ -657,7 +657,7 @@ def eval_cmd(
     ),
     tracks: Path | None = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
     gt: Path | None = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
-    ground: str = typer.Option("off", "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
+    ground: str = typer.Option("auto", "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
     overwrite: bool = typer.Option(
         True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."

@@ -48,7 +48,7 @@ def predict_sequence(
     tracks: list[PersonTrack],
     obs: list[TrackObservations],
     crops: dict | None = None,
-    ground: str = "off",
+    ground: str = "auto",
 ) -> list[PersonPrediction]:
     """GloPro over one sequence with ground-truth association: the tracker of `glopro track`,
     fed each person's observations as detections that name their person (so association is
@@ -209,7 +209,7 @@ def evaluate_split(
     observations: str = "landmarks",
     progress: Callable[[str], None] | None = None,
     gt_bodies: dict[str, BodyModel] | None = None,
-    ground: str = "off",
+    ground: str = "auto",
 ) -> list[dict]:
     """One row per sequence × person × variant (``None`` weights = the box baseline);
     ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT; ``ground``
@@ -441,7 +441,7 @@ def run_evaluation(
     gt: Path | None = None,
     step: Callable[[str], None] | None = None,
     cache_progress=None,
-    ground: str = "off",
+    ground: str = "auto",
 ) -> list[dict]:
     """`glopro eval`: a tracks file against its GT sequence (``tracks`` and ``gt``), or the
     split of a 3DPW-layout dataset with GT boxes (the tracker with given association) or with

@@ -8,7 +8,11 @@ body's up axis (the root orientation's y axis in W) and its lowest foot point (t
   posed from one person walking a straight line, where a plane fit to the feet is not); once the
   foot points spread over an area, a plane fitted to them refines it.
 - The offset along the normal is the median of the foot heights, so people on stairs or a
-  misplaced body are outvoted; its σ comes from their spread (MAD) and their number.
+  misplaced body are outvoted; its σ comes from their spread (MAD) and their number, counting
+  ``correlated_points`` of them as one sample (a person's feet err together over its track).
+- The normal's σ (the up axes' spread, at least ``min_normal_sigma_deg``) makes the plane less
+  sure of its height far from the feet's centre (:meth:`Plane.sigma_at`): a normal 3° off is
+  0.4 m off at 8 m.
 
 The plane is ready after ``min_points`` foot points. It is used by the world root filter
 (``models.root_filter``) as a measurement of each person's feet.
@@ -29,17 +33,32 @@ from ..errors import GloProError
 @dataclass
 class Plane:
     """Points x with ``normal · x = offset`` (normal a unit vector, float64 tensors); ``sigma``
-    the 1-σ of the offset in m."""
+    the 1-σ of the offset in m at ``centre`` (a point (3,) where the plane was measured, None for
+    a given plane), and ``normal_sigma`` the 1-σ of the normal's direction in radians: an
+    estimated plane is less sure of its height far from where the feet were."""
 
     normal: torch.Tensor
     offset: float
     sigma: float = 0.0
+    centre: torch.Tensor | None = None
+    normal_sigma: float = 0.0
 
     def shifted(self, origin: np.ndarray) -> Plane:
         """The same plane in coordinates relative to ``origin`` (x' = x − origin)."""
-        return Plane(
-            self.normal, self.offset - float(self.normal.double() @ torch.as_tensor(origin, dtype=torch.float64)), self.sigma
-        )
+        o = torch.as_tensor(origin, dtype=torch.float64)
+        centre = None if self.centre is None else self.centre - o
+        return Plane(self.normal, self.offset - float(self.normal.double() @ o), self.sigma, centre, self.normal_sigma)
+
+    def sigma_at(self, points: torch.Tensor) -> torch.Tensor:
+        """The 1-σ (B,) of the plane's height under the points (B,3): the offset's σ, grown by
+        the normal's σ times the distance along the plane from its centre."""
+        var = torch.full(points.shape[:1], self.sigma**2, dtype=points.dtype)
+        if self.centre is not None and self.normal_sigma > 0:
+            n = self.normal.to(points.dtype)
+            d = points - self.centre.to(points.dtype)
+            along = d - (d @ n)[:, None] * n
+            var = var + (self.normal_sigma**2) * (along * along).sum(-1)
+        return var.sqrt()
 
 
 def parse_plane(text: str) -> Plane:
@@ -63,6 +82,10 @@ class GroundConfig:
     max_tilt_deg: float = 25.0  # up axes farther than this from their mean are outliers
     spread_for_fit: float = 0.5  # m: the 2nd principal spread of the feet above which a plane is fitted
     sigma_floor: float = 0.01  # m
+    # a person's feet err together over many frames (the depth bias of its track): the plane's
+    # σ counts one independent sample per this many foot points, not one per point
+    correlated_points: int = 30
+    min_normal_sigma_deg: float = 8.0
 
 
 class GroundEstimator:
@@ -103,8 +126,20 @@ class GroundEstimator:
                 h = F @ n
                 med = np.median(h[inl])
                 mad = 1.4826 * np.median(np.abs(h[inl] - med))
-        sigma = max(mad / math.sqrt(max(int(inl.sum()), 1)), self.cfg.sigma_floor)
-        return Plane(torch.as_tensor(n, dtype=torch.float64), float(med), float(sigma))
+        n_eff = max(int(inl.sum()) / self.cfg.correlated_points, 1.0)
+        sigma = max(mad / math.sqrt(n_eff), self.cfg.sigma_floor)
+        # the normal's σ: the up axes' angular spread about it, over the independent samples
+        spread = math.sqrt(max(float(np.mean(1.0 - (U @ n) ** 2)), 0.0))
+        normal_sigma = max(spread / math.sqrt(n_eff), math.radians(self.cfg.min_normal_sigma_deg))
+        centre = F[inl].mean(0)
+        centre = centre - (centre @ n - med) * n  # onto the plane
+        return Plane(
+            torch.as_tensor(n, dtype=torch.float64),
+            float(med),
+            float(sigma),
+            torch.as_tensor(centre, dtype=torch.float64),
+            float(normal_sigma),
+        )
 
     def state_dict(self) -> dict:
         return {

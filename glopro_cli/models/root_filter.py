@@ -189,7 +189,9 @@ def ground_measurement(b, foot_offset_W, plane, mask, cfg: RootFilterConfig):
     # p + o (1 − s), so the constraint follows the foot's own ray, not the pelvis's
     H[:, 0, 6] = -(foot_offset_W @ n)
     z = (plane.offset + cfg.sole_clearance - foot_offset_W @ n)[:, None]
-    R = torch.full((B, 1, 1), plane.sigma**2 + cfg.foot_sigma**2, dtype=foot_offset_W.dtype)
+    # the plane's σ where this person's feet are (an estimated normal errs more far away)
+    sig = plane.sigma_at(b.x[:, :3] + foot_offset_W)
+    R = (sig**2 + cfg.foot_sigma**2)[:, None, None]
     # robust, not gated: a person far off the ground (a bad first depth) is pulled in over a few
     # frames; a person on stairs or jumping moves the belief by a bounded step only
     return _update(b, H, z, R, mask, cfg.gate_chi2, robust=True)

@@ -55,7 +55,7 @@ class TrackOptions:
     flush_every: int = 100
     max_age: int | None = None  # default: the filter's (models.filter.FilterConfig)
     min_hits: int = 3
-    ground: str = "off"  # auto | off | a,b,c,d (options.parse_ground)
+    ground: str = "auto"  # auto | off | a,b,c,d (options.parse_ground)
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)

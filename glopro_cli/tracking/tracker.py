@@ -95,7 +95,7 @@ class TrackerConfig:
     reid: ReidConfig = field(default_factory=ReidConfig)
     # the ground plane for the world root filter: "auto" (estimated from the tracked people's
     # feet, models.ground), "off", or a models.ground.Plane in the trajectory's world frame
-    ground: object = "off"
+    ground: object = "auto"
 
 
 @dataclass

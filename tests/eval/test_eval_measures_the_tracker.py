@@ -42,7 +42,9 @@ def _observations_from_json(clip, seq):
 
 def test_eval_and_track_give_the_same_posteriors_frame_by_frame(clip, tmp_path):
     out = tmp_path / "t.h5"
-    r = track_clip(clip, out)
+    # the floor off: with `--ground auto` a tentative track's feet do not vote in `track` (it may
+    # be on an object), while eval's given association confirms every track at its first hit
+    r = track_clip(clip, out, "--ground", "off")
     assert r.returncode == 0, r.stderr
     data = read_tracks(out)
     seq_path = clip / "sequenceFiles/test/synth_000.pkl"
@@ -52,13 +54,13 @@ def test_eval_and_track_give_the_same_posteriors_frame_by_frame(clip, tmp_path):
     obs = _observations_from_json(clip, seq)
     compared = 0
     tracks = load_tracks(seq_path, body)
-    gt_poses = [predict_sequence(model, body, tracks, obs)]
+    gt_poses = [predict_sequence(model, body, tracks, obs, ground="off")]
     # the camera poses as `glopro track` read them from traj.txt (9 decimals): the 3DPW file's own
     # differ by ~1e-9, which the 12 predicted frames of the gap amplify to ~1e-5 m
     T_track = torch.as_tensor(data["frames"]["T_WC"])
     for t in tracks:
         t.T_WC = T_track
-    for track, pred, pred_gt in zip(tracks, predict_sequence(model, body, tracks, obs), *gt_poses):
+    for track, pred, pred_gt in zip(tracks, predict_sequence(model, body, tracks, obs, ground="off"), *gt_poses):
         np.testing.assert_allclose(pred_gt.g.mean.r_CH.numpy(), pred.g.mean.r_CH.numpy(), atol=1e-4)
         ok = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1)
         # the track of this person: the one whose observed boxes are this person's

@@ -37,6 +37,20 @@ def test_the_ground_converges_to_a_known_plane_from_noisy_feet_with_outliers():
     assert plane.sigma < 0.02
 
 
+def test_an_estimated_plane_is_less_sure_of_its_height_far_from_the_feet_it_saw():
+    rng = np.random.default_rng(1)
+    est = GroundEstimator()
+    for _ in range(100):  # one person's feet within 1 m of the origin, on y = 0
+        est.add(rng.normal([0, 1, 0], 0.05, (1, 3)), np.array([[rng.uniform(-1, 1), rng.normal(0, 0.02), rng.uniform(-1, 1)]]))
+    plane = est.plane
+    near, far = plane.sigma_at(torch.tensor([[0.5, 0.0, 0.0], [0.0, 0.0, 8.0]], dtype=torch.float64))
+    assert float(near) < 0.1
+    assert float(far) > 2 * float(near)  # a normal off by a few degrees: decimetres at 8 m
+    assert (
+        abs(float(plane.shifted(np.array([0.0, 0.0, 8.0])).sigma_at(torch.zeros(1, 3, dtype=torch.float64))) - float(far)) < 1e-9
+    )
+
+
 def test_a_given_plane_parses_and_moves_with_the_origin():
     p = parse_plane("0,2,0,-2")  # 2y - 2 = 0: the floor at y = 1
     np.testing.assert_allclose(p.normal.numpy(), [0, 1, 0])
