@@ -52,10 +52,13 @@ def test_one_track_per_person_and_the_same_id_through_an_occlusion(clip, tracks_
     rows = [fi.index(k) for k in GAP]
     assert not tr["observed"][rows].any()
     assert tr["observed"][fi.index(GAP[0] - 1)] and tr["observed"][fi.index(GAP[-1] + 1)]
-    # root uncertainty grows while the person is unobserved
-    root_var = tr["camera/transl_var"][rows].sum(-1)
+    # root uncertainty grows while the person is unobserved; sideways (camera x) nothing measures
+    # it, while the floor (--ground auto) still holds the feet's height and so part of the depth
+    var = tr["camera/transl_var"]
+    root_var = var[rows].sum(-1)
     assert np.all(np.diff(root_var) > 0)
-    assert root_var[-1] > 2 * tr["camera/transl_var"][fi.index(GAP[0] - 1)].sum()
+    assert var[rows[-1], 0] > 2 * var[fi.index(GAP[0] - 1), 0]
+    assert root_var[-1] > 1.3 * var[fi.index(GAP[0] - 1)].sum()
 
 
 def test_world_root_is_the_camera_root_moved_by_T_WC(tracks_file):

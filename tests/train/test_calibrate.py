@@ -62,13 +62,15 @@ def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and
     obs[0].found[15:25] = False  # ten unobserved frames
     model, _ = load_checkpoint(weights_file("lift"))
     model.calibration = VarianceCalibration()  # the shipped one is not the identity
-    raw = predict_sequence(model, body, tracks, obs)[0]
+    # no floor: it measures the feet through the gap, so the raw predicted variances may shrink
+    # there and the prediction floor (the last emitted row) would bind in one run and not the other
+    raw = predict_sequence(model, body, tracks, obs, ground="off")[0]
     cal = VarianceCalibration()
     # observed frames only, ×1/4 (so that the predicted rows' floor, the last emitted row,
     # stays under their own)
     cal.offset = [[math.log(0.25)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]
     model.calibration = cal
-    out = predict_sequence(model, body, tracks, obs)[0]
+    out = predict_sequence(model, body, tracks, obs, ground="off")[0]
     seen = raw.observed
     assert seen.sum() > 0 and (~seen[1:]).sum() == 10
     assert torch.equal(out.g.mean.r_CH, raw.g.mean.r_CH)
@@ -88,7 +90,7 @@ def test_emitted_predictions_never_gain_certainty_at_a_regime_boundary(val_and_t
     cal = VarianceCalibration()
     cal.offset = [[0.0] * len(BLOCKS), [math.log(8.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[2:]]  # 1-5: ×8
     model.calibration = cal
-    out = predict_sequence(model, body, tracks, obs)[0]
+    out = predict_sequence(model, body, tracks, obs, ground="off")[0]
     gap = out.g.logvar[15:25]
     assert (gap[1:] >= gap[:-1]).all()  # without the floor every block would drop ×8 at misses 6
     assert torch.isfinite(gap).all()
