@@ -85,6 +85,9 @@ class GroundConfig:
     # a person's feet err together over many frames (the depth bias of its track): the plane's
     # σ counts one independent sample per this many foot points, not one per point
     correlated_points: int = 30
+    # the least 1-σ of the estimated normal: the body axes it comes from lean (gait, the image
+    # model's orientation bias) the same way frame after frame. Chosen on validation (1° to 8°,
+    # weights/README.md); with 1° a person 9 m away ran off by +2.3 m along the ray
     min_normal_sigma_deg: float = 8.0
 
 
