@@ -14,7 +14,7 @@ from rich.console import Console
 
 from . import __version__
 from .errors import GloProError
-from .options import Boxes, Camera, Dataset, EvalVariant, Frame, ImageModel, Prepare, Stage
+from .options import DEFAULT_GROUND, Boxes, Camera, Dataset, EvalVariant, Frame, ImageModel, Prepare, Stage
 
 err = Console(stderr=True, markup=False, soft_wrap=True)  # user text (paths, file contents) is never markup
 # ("[fx 0 cx]" stays), and a message stays one line however long its paths are
@@ -428,7 +428,7 @@ def track_cmd(
         None, "--max-age", min=0, help="Frames a lost person is predicted before the track ends (default: 45, the filter's)."
     ),
     ground: str = typer.Option(
-        "auto",
+        DEFAULT_GROUND,
         "--ground",
         callback=_ground,
         help="The floor people stand on, a measurement of their depth: off, auto (estimated from their feet), "
@@ -657,7 +657,7 @@ def eval_cmd(
     ),
     tracks: Path | None = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
     gt: Path | None = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
-    ground: str = typer.Option("auto", "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
+    ground: str = typer.Option(DEFAULT_GROUND, "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
     overwrite: bool = typer.Option(
         True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."

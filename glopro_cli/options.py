@@ -74,6 +74,10 @@ def parse_tiles(value: str | int) -> str | int:
     return n
 
 
+# `track` and `eval`'s floor: estimated from the tracked people (weights/README.md, "--ground auto")
+DEFAULT_GROUND = "auto"
+
+
 def parse_ground(value: str):
     """``auto`` | ``off`` | ``a,b,c,d`` (the plane a x + b y + c z + d = 0 in the trajectory's
     world frame, normal up) -> the ``TrackerConfig.ground`` value."""

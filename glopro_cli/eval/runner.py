@@ -24,6 +24,7 @@ from ..models.filter import FilterConfig
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.layers import mean_raw, raw_to_state
+from ..options import DEFAULT_GROUND
 from . import metrics as M
 from . import world_errors as W
 
@@ -48,7 +49,7 @@ def predict_sequence(
     tracks: list[PersonTrack],
     obs: list[TrackObservations],
     crops: dict | None = None,
-    ground: str = "auto",
+    ground: str = DEFAULT_GROUND,
 ) -> list[PersonPrediction]:
     """GloPro over one sequence with ground-truth association: the tracker of `glopro track`,
     fed each person's observations as detections that name their person (so association is
@@ -209,7 +210,7 @@ def evaluate_split(
     observations: str = "landmarks",
     progress: Callable[[str], None] | None = None,
     gt_bodies: dict[str, BodyModel] | None = None,
-    ground: str = "auto",
+    ground: str = DEFAULT_GROUND,
 ) -> list[dict]:
     """One row per sequence × person × variant (``None`` weights = the box baseline);
     ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT; ``ground``
@@ -441,7 +442,7 @@ def run_evaluation(
     gt: Path | None = None,
     step: Callable[[str], None] | None = None,
     cache_progress=None,
-    ground: str = "auto",
+    ground: str = DEFAULT_GROUND,
 ) -> list[dict]:
     """`glopro eval`: a tracks file against its GT sequence (``tracks`` and ``gt``), or the
     split of a 3DPW-layout dataset with GT boxes (the tracker with given association) or with

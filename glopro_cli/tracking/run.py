@@ -32,7 +32,7 @@ from ..io.tum import Trajectory, read_tum, timestamp_unit
 from ..models.checkpoint import load_checkpoint
 from ..models.filter import FilterConfig
 from ..models.gaussian import BodyGaussian
-from ..options import check_device
+from ..options import DEFAULT_GROUND, check_device
 from ..paths import weights_file
 from .resume import check_resumable
 from .tracker import TRACK_THREADS, FrameResult, Tracker, TrackerConfig
@@ -55,7 +55,7 @@ class TrackOptions:
     flush_every: int = 100
     max_age: int | None = None  # default: the filter's (models.filter.FilterConfig)
     min_hits: int = 3
-    ground: str = "auto"  # auto | off | a,b,c,d (options.parse_ground)
+    ground: str = DEFAULT_GROUND  # auto | off | a,b,c,d (options.parse_ground)
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)

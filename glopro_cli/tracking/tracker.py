@@ -36,6 +36,7 @@ from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.ground import GroundEstimator, Plane
 from ..models.inputs import lift_input
+from ..options import DEFAULT_GROUND
 from .reid import LostTrack, Profile, ReidConfig, appearance, bhattacharyya, blend
 from .reid import assign as reid_assign
 
@@ -95,7 +96,7 @@ class TrackerConfig:
     reid: ReidConfig = field(default_factory=ReidConfig)
     # the ground plane for the world root filter: "auto" (estimated from the tracked people's
     # feet, models.ground), "off", or a models.ground.Plane in the trajectory's world frame
-    ground: object = "auto"
+    ground: object = DEFAULT_GROUND
 
 
 @dataclass

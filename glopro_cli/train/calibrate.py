@@ -40,10 +40,10 @@ from ..models.calibration import (
     scaled_root_cov,
 )
 from ..models.gaussian import BodyGaussian
+from ..options import DEFAULT_GROUND
 
 # joint coverage the scale-only fit must reach on validation, else the slope is freed
 TOLERANCE = {0.5: 0.03, 0.95: 0.015}
-GROUND = "auto"  # the tracker's floor while collecting: `glopro track`'s default, which the map is for
 MIN_FRAMES = 60  # a regime with fewer validation frames takes the previous regime's map
 FIT_FRAMES = 800  # frames per regime the optimiser sees (a seeded subsample)
 STEPS = 200
@@ -95,11 +95,9 @@ def misses_of(observed: np.ndarray) -> np.ndarray:
     return out
 
 
-def collect(
-    model, body: BodyModel, root: Path, split: str, observations: str, log=print, ground: str = GROUND
-) -> tuple[list, list[str]]:
-    """Run the tracker over ``split`` (with ``ground`` as `glopro track --ground`): per person
-    track the emitted posteriors (uncalibrated),
+def collect(model, body: BodyModel, root: Path, split: str, observations: str, log=print) -> tuple[list, list[str]]:
+    """Run the tracker over ``split`` (with `glopro track`'s default floor, which the map is
+    for): per person track the emitted posteriors (uncalibrated),
     the GT states, the misses count and the full root covariances (or None), over the frames
     with an estimate and a camera pose. Returns ([(BodyGaussian, BodyState, misses, root_cov)],
     the sequence names)."""
@@ -118,7 +116,7 @@ def collect(
             tracks = load_tracks(f, body)
             obs = [load_observations(root, t, observations) for t in tracks]
             log(f"calibrate: tracking {f.stem} ({len(tracks)} persons)")
-            for t, pred in zip(tracks, predict_sequence(model, body, tracks, obs, ground=ground)):
+            for t, pred in zip(tracks, predict_sequence(model, body, tracks, obs, ground=DEFAULT_GROUND)):
                 ok = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1) & t.valid.numpy().astype(bool)
                 idx = np.nonzero(ok)[0]
                 cov = None if pred.root_cov is None else pred.root_cov[idx]
@@ -325,7 +323,7 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
             "sequences": names,
             "observations": cfg.observations,
             "source": src.name,
-            "ground": GROUND,
+            "ground": DEFAULT_GROUND,
         }
     )
     write_calibration(src, Path(cfg.out), cal)
