@@ -115,6 +115,50 @@ def run_cli(*args: str, **kw):
     return subprocess.run([sys.executable, "-m", "glopro_cli.cli", *map(str, args)], capture_output=True, text=True, **kw)
 
 
+# One Python process that runs the real entry point (``glopro_cli.cli.main``) once per argument
+# list, each with its own sys.argv, stdout and stderr, and reports what each run printed and its
+# exit status: what a subprocess per run gives, without paying torch's import every time.
+_BATCH_DRIVER = r"""
+import contextlib, io, json, sys, traceback
+from glopro_cli import cli
+results = []
+for argv in json.load(sys.stdin):
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    sys.argv = ["glopro", *argv]
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            cli.main()
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+        except BaseException:
+            traceback.print_exc()  # what an uncaught exception prints, then exit status 1
+            code = 1
+    cli._DEBUG["on"] = False
+    results.append({"returncode": code, "stdout": out.getvalue(), "stderr": err.getvalue()})
+sys.__stdout__.write("\n@@glopro-batch@@" + json.dumps(results))  # after anything a library wrote to fd 1
+"""
+
+
+def run_cli_batch(*runs) -> list:
+    """Several `glopro` command lines (each a sequence of arguments) run one after another in a
+    single subprocess; returns one CompletedProcess-like result per run (returncode, stdout,
+    stderr). For the refusals and quick commands whose test is their exit status and message:
+    a run that needs a fresh process (signals, locks held by pid, environment) takes
+    :func:`run_cli`."""
+    import json
+    import subprocess
+    import sys
+    from types import SimpleNamespace
+
+    argvs = [[str(a) for a in run] for run in runs]
+    proc = subprocess.run(
+        [sys.executable, "-c", _BATCH_DRIVER], input=json.dumps(argvs), capture_output=True, text=True, check=False
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"the batch driver failed ({proc.returncode}): {proc.stderr}")
+    return [SimpleNamespace(args=a, **r) for a, r in zip(argvs, json.loads(proc.stdout.rsplit("@@glopro-batch@@", 1)[-1]))]
+
+
 def track_args(clip, out, *extra) -> list:
     """The arguments of `glopro track` on a test clip with its trajectory, intrinsics and
     detections JSON."""

@@ -8,7 +8,7 @@ import resource
 import subprocess
 
 import pytest
-from helpers import run_cli, track_clip
+from helpers import run_cli, run_cli_batch, track_clip
 
 from glopro_cli.errors import GloProError
 from glopro_cli.tracking.run import TrackOptions, run_track
@@ -82,11 +82,18 @@ def test_track_under_a_file_size_limit_is_one_line_and_leaves_nothing(clip, tmp_
 
 def test_exports_and_render_on_a_full_disk_leave_nothing(clip, small_fs, tmp_path):
     tracks = tmp_path / "t.h5"
-    assert _track(clip, tracks).returncode == 0
+    run_track(
+        clip / "video.mp4", tracks, clip / "intrinsics.json", clip / "traj.txt", TrackOptions(detections=str(clip / "dets.json"))
+    )
     d = small_fs("40k")
-    assert "No space left on device" in _error_line(run_cli("export", "npz", tracks, "--out", d / "p.npz"))
-    assert "disk is full" in _error_line(run_cli("render", tracks, clip / "video.mp4", "-o", d / "o.mp4"))
-    assert "No space left on device" in _error_line(run_cli("export", "ply", tracks, "--out", d / "ply", "--frames", "0:2"))
+    npz, render, ply = run_cli_batch(
+        ("export", "npz", tracks, "--out", d / "p.npz"),
+        ("render", tracks, clip / "video.mp4", "-o", d / "o.mp4"),
+        ("export", "ply", tracks, "--out", d / "ply", "--frames", "0:2"),
+    )
+    assert "No space left on device" in _error_line(npz)
+    assert "disk is full" in _error_line(render)
+    assert "No space left on device" in _error_line(ply)
     assert list(d.iterdir()) == []
 
 

@@ -8,7 +8,7 @@ import hashlib
 import os
 
 import pytest
-from helpers import run_cli, track_args
+from helpers import run_cli, run_cli_batch, track_args
 
 from glopro_cli.errors import GloProError
 from glopro_cli.io.outputs import OutputLock, claim_output, lock_path
@@ -40,35 +40,40 @@ def work(clip, tmp_path_factory):
     return d, tracks
 
 
-@pytest.mark.parametrize("which", ["video.mp4", "traj.txt", "dets.json"])  # intrinsics: the hard link below
-def test_track_refuses_an_output_that_is_an_input(clip, which):
-    before = _sha(clip / which)
-    r = run_cli(*track_args(clip, clip / which))
-    _one_line_exit_2(r, "is an input of this command: writing it would destroy it", which)
-    assert _sha(clip / which) == before
+def test_track_refuses_an_output_that_is_an_input(clip):
+    names = ["video.mp4", "traj.txt", "dets.json"]  # intrinsics: the hard link below
+    before = [_sha(clip / n) for n in names]
+    for r, which in zip(run_cli_batch(*(track_args(clip, clip / n) for n in names)), names):
+        _one_line_exit_2(r, "is an input of this command: writing it would destroy it", which)
+    assert [_sha(clip / n) for n in names] == before
 
 
 def test_track_refuses_a_symlink_and_a_hard_link_to_an_input(clip, tmp_path):
     before = _sha(clip / "traj.txt")
     (tmp_path / "sym.h5").symlink_to(clip / "traj.txt")
     os.link(clip / "intrinsics.json", tmp_path / "hard.h5")
-    _one_line_exit_2(run_cli(*track_args(clip, tmp_path / "sym.h5")), "is the input", "traj.txt", "(a link)")
-    _one_line_exit_2(run_cli(*track_args(clip, tmp_path / "hard.h5")), "is the input", "intrinsics.json", "(a link)")
+    sym, hard = run_cli_batch(track_args(clip, tmp_path / "sym.h5"), track_args(clip, tmp_path / "hard.h5"))
+    _one_line_exit_2(sym, "is the input", "traj.txt", "(a link)")
+    _one_line_exit_2(hard, "is the input", "intrinsics.json", "(a link)")
     assert _sha(clip / "traj.txt") == before and (tmp_path / "sym.h5").is_symlink()
 
 
 def test_render_export_detect_and_body_pose_refuse_their_inputs(clip, work, tmp_path):
     d, tracks = work
     video, t0, v0 = clip / "video.mp4", _sha(tracks), _sha(clip / "video.mp4")
-    _one_line_exit_2(run_cli("render", tracks, video, "-o", video), "would destroy it")
-    _one_line_exit_2(run_cli("render", tracks, video, "-o", tracks), "would destroy it")
-    _one_line_exit_2(run_cli("export", "npz", tracks, "--out", tracks), "would destroy it")
-    _one_line_exit_2(run_cli("export", "ply", tracks, "--out", tracks), "would destroy it")
-    _one_line_exit_2(run_cli("export", "ply", tracks, "--out", clip / "traj.txt"), "is not a folder")
-    _one_line_exit_2(run_cli("detect", video, "-o", video), "would destroy it")
     state = tmp_path / "S.json"
     state.write_text("{}")
-    _one_line_exit_2(run_cli("body", "pose", state, "-o", state), "would destroy it")
+    runs = {
+        ("render", tracks, video, "-o", video): "would destroy it",
+        ("render", tracks, video, "-o", tracks): "would destroy it",
+        ("export", "npz", tracks, "--out", tracks): "would destroy it",
+        ("export", "ply", tracks, "--out", tracks): "would destroy it",
+        ("export", "ply", tracks, "--out", clip / "traj.txt"): "is not a folder",
+        ("detect", video, "-o", video): "would destroy it",
+        ("body", "pose", state, "-o", state): "would destroy it",
+    }
+    for r, needle in zip(run_cli_batch(*runs), runs.values()):
+        _one_line_exit_2(r, needle)
     assert _sha(tracks) == t0 and _sha(video) == v0 and state.read_text() == "{}"
 
 
@@ -105,10 +110,11 @@ def test_synth_refuses_a_non_empty_folder_and_a_file(tmp_path):
     (tmp_path / "d").mkdir()
     (tmp_path / "d" / "video.mp4").write_bytes(b"mine")
     small = ["--frames", "2", "--persons", "1", "--no-images", "--resolution", "64x64", "--occluders", "0"]
-    _one_line_exit_2(run_cli("synth", "--out", tmp_path / "d", *small), "not empty", "--overwrite")
-    assert (tmp_path / "d" / "video.mp4").read_bytes() == b"mine"
     (tmp_path / "f").write_text("x")
-    _one_line_exit_2(run_cli("synth", "--out", tmp_path / "f", *small), "is not a folder")
+    not_empty, a_file = run_cli_batch(("synth", "--out", tmp_path / "d", *small), ("synth", "--out", tmp_path / "f", *small))
+    _one_line_exit_2(not_empty, "not empty", "--overwrite")
+    assert (tmp_path / "d" / "video.mp4").read_bytes() == b"mine"
+    _one_line_exit_2(a_file, "is not a folder")
     r = run_cli("synth", "--out", tmp_path / "d", *small, "--overwrite")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "d" / "video.mp4").read_bytes() != b"mine"

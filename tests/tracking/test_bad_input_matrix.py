@@ -12,7 +12,7 @@ import struct
 import h5py
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import run_cli, run_cli_batch
 
 
 def _sha(paths) -> dict:
@@ -186,13 +186,23 @@ def _track_args(clip, out, extra, video=None, poses=None, intrinsics=None):
     return args
 
 
-@pytest.mark.parametrize("case,needles", [c[1:] for c in TRACK_REFUSALS], ids=[c[0] for c in TRACK_REFUSALS])
-def test_track_refuses_bad_input_with_one_line(case, needles, clip, tmp_path):
-    extra, replaced = case(clip, tmp_path)
-    inputs = [*clip.iterdir(), *tmp_path.iterdir()]
-    before = _sha(inputs)
-    out = tmp_path / "out.h5"
-    r = run_cli(*_track_args(clip, out, extra, **replaced))
+@pytest.fixture(scope="module")
+def track_refusals(clip, tmp_path_factory) -> dict:
+    """Every TRACK_REFUSALS case, each in its own folder, run once and all in one process
+    (``run_cli_batch``): {id: (result, output path, inputs, their sha256 before)}."""
+    cases = {}
+    for name, case, _ in TRACK_REFUSALS:
+        tmp = tmp_path_factory.mktemp(name)
+        extra, replaced = case(clip, tmp)
+        inputs = [*clip.iterdir(), *tmp.iterdir()]
+        cases[name] = (tmp / "out.h5", inputs, _sha(inputs), _track_args(clip, tmp / "out.h5", extra, **replaced))
+    results = run_cli_batch(*(c[3] for c in cases.values()))
+    return {name: (r, *c[:3]) for (name, c), r in zip(cases.items(), results)}
+
+
+@pytest.mark.parametrize("name,needles", [(c[0], c[2]) for c in TRACK_REFUSALS], ids=[c[0] for c in TRACK_REFUSALS])
+def test_track_refuses_bad_input_with_one_line(name, needles, track_refusals):
+    r, out, inputs, before = track_refusals[name]
     _refused(r, *needles)
     _nothing_at(out)
     assert _sha(inputs) == before
@@ -319,14 +329,26 @@ READERS = {
 }
 
 
+@pytest.fixture(scope="module")
+def broken_reads(clip, baseline, tmp_path_factory) -> dict:
+    """Every reader on every broken tracks file, each in its own folder, run once and all in one
+    process: {(command, kind): (result, the broken file, the outputs' folder, sha256 before)}."""
+    cases = {}
+    for command, args in READERS.items():
+        for kind in BROKEN:
+            tmp = tmp_path_factory.mktemp(f"{command}-{kind}")
+            bad = _broken(kind)(baseline, tmp / "t.h5")
+            outs = tmp / "outs"
+            outs.mkdir()
+            cases[command, kind] = (bad, outs, _sha([bad, clip / "video.mp4"]), args(bad, clip, outs))
+    results = run_cli_batch(*(c[3] for c in cases.values()))
+    return {key: (r, *c[:3]) for (key, c), r in zip(cases.items(), results)}
+
+
 @pytest.mark.parametrize("kind", BROKEN)
 @pytest.mark.parametrize("command", READERS)
-def test_readers_refuse_broken_tracks_files(command, kind, clip, tmp_path, baseline):
-    bad = _broken(kind)(baseline, tmp_path / "t.h5")
-    outs = tmp_path / "outs"
-    outs.mkdir()
-    before = _sha([bad, clip / "video.mp4"])
-    r = run_cli(*READERS[command](bad, clip, outs))
+def test_readers_refuse_broken_tracks_files(command, kind, clip, broken_reads):
+    r, bad, outs, before = broken_reads[command, kind]
     _refused(r, "t.h5", BROKEN[kind])
     assert list(outs.iterdir()) == []  # export ply made no folder, nothing else was written
     assert _sha([bad, clip / "video.mp4"]) == before

@@ -7,10 +7,10 @@ import json
 import h5py
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import run_cli, run_cli_batch
 
 
-def _track(clip, tmp_path, *extra, video=None, poses="default", intrinsics=None, out=None):
+def _track_args(clip, tmp_path, *extra, video=None, poses="default", intrinsics=None, out=None):
     out = out or tmp_path / "out.h5"
     args = [
         "track",
@@ -27,6 +27,11 @@ def _track(clip, tmp_path, *extra, video=None, poses="default", intrinsics=None,
         args += ["--poses", clip / "traj.txt"]
     elif poses is not None:
         args += ["--poses", poses]
+    return args, out
+
+
+def _track(clip, tmp_path, *extra, **inputs):
+    args, out = _track_args(clip, tmp_path, *extra, **inputs)
     return run_cli(*args), out
 
 
@@ -38,16 +43,75 @@ def _one_line_error(r, *needles):
         assert str(n) in lines[0], (n, lines[0])
 
 
-@pytest.mark.parametrize("kind", ["missing", "empty", "truncated", "garbage"])
-def test_bad_video_is_a_one_line_error(kind, clip, tmp_path):
-    bad = tmp_path / "bad.mp4"
+BAD_VIDEOS = ["missing", "empty", "truncated", "garbage"]
+BAD_TRAJECTORIES = {  # the lines after a comment line, and what the error says
+    "short-line": (["0.0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 1"], "line 3"),  # line 1 is the comment
+    "nan": (["0.0 0 0 0 0 0 0 1", "0.1 0 nan 0 0 0 0 1"], "NaN"),
+    "not-unit": (["0.0 0 0 0 0 0 0 2"], "not unit"),
+    "duplicate": (["0.0 0 0 0 0 0 0 1", "0.0 0 0 0 0 0 0 1"], "duplicate"),
+    "decreasing": (["0.5 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 0 1"], "decreasing"),
+    "not-a-number": (["0.0 0 0 0 0 0 0 1", "0.1 a 0 0 0 0 0 1"], "not a number"),
+    "empty": ([], "no poses"),
+}
+BAD_INTRINSICS = {  # the file's content (None: no file), and what the error says
+    "missing": (None, "not found"),
+    "missing-keys": ('{"fx": 500, "fy": 500, "cx": 160}', "missing keys"),
+    "negative-fx": ('{"fx": -5, "fy": 500, "cx": 160, "cy": 120, "width": 320, "height": 240}', "positive"),
+    "cx-outside": ('{"fx": 500, "fy": 500, "cx": 900, "cy": 120, "width": 320, "height": 240}', "outside"),
+    "other-size": (
+        '{"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}',
+        "640x480 but the video is 320x240",
+    ),
+    "not-json": ("{not json", "not valid JSON"),
+}
+
+
+def _bad_video(kind, clip, tmp):
+    bad = tmp / "bad.mp4"
     if kind == "empty":
         bad.write_bytes(b"")
     elif kind == "truncated":
         bad.write_bytes((clip / "video.mp4").read_bytes()[:2000])
     elif kind == "garbage":
         bad.write_bytes(b"\x00\x01not a video" * 100)
-    r, out = _track(clip, tmp_path, video=bad)
+    return {"video": bad}
+
+
+def _bad_trajectory(kind, clip, tmp):
+    traj = tmp / "traj.txt"
+    traj.write_text("# a comment\n" + "\n".join(BAD_TRAJECTORIES[kind][0]) + "\n")
+    return {"poses": traj}
+
+
+def _bad_intrinsics(kind, clip, tmp):
+    path = tmp / "K.json"
+    if BAD_INTRINSICS[kind][0] is not None:
+        path.write_text(BAD_INTRINSICS[kind][0])
+    return {"intrinsics": path}
+
+
+@pytest.fixture(scope="module")
+def refusals(clip, tmp_path_factory) -> dict:
+    """Every bad video, trajectory and intrinsics case, each in its own folder, run once and all
+    in one process (``run_cli_batch``): {(input, kind): (result, the bad file, the output)}."""
+    cases = {}
+    for what, make, kinds in [
+        ("video", _bad_video, BAD_VIDEOS),
+        ("poses", _bad_trajectory, BAD_TRAJECTORIES),
+        ("intrinsics", _bad_intrinsics, BAD_INTRINSICS),
+    ]:
+        for kind in kinds:
+            tmp = tmp_path_factory.mktemp(f"{what}-{kind}")
+            inputs = make(kind, clip, tmp)
+            args, out = _track_args(clip, tmp, **inputs)
+            cases[what, kind] = (inputs[what], out, args)
+    results = run_cli_batch(*(c[2] for c in cases.values()))
+    return {key: (r, *c[:2]) for (key, c), r in zip(cases.items(), results)}
+
+
+@pytest.mark.parametrize("kind", BAD_VIDEOS)
+def test_bad_video_is_a_one_line_error(kind, refusals):
+    r, bad, out = refusals["video", kind]
     _one_line_error(r, bad)
     assert not out.exists() and not out.with_name(out.name + ".partial").exists()
 
@@ -98,23 +162,10 @@ def test_zero_people_gives_an_empty_but_valid_file(clip, tmp_path):
         assert len(f["tracks"]) == 0 and f.attrs["complete"]
 
 
-@pytest.mark.parametrize(
-    "lines,needle",
-    [
-        (["0.0 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 1"], "line 3"),  # line 1 is a comment
-        (["0.0 0 0 0 0 0 0 1", "0.1 0 nan 0 0 0 0 1"], "NaN"),
-        (["0.0 0 0 0 0 0 0 2"], "not unit"),
-        (["0.0 0 0 0 0 0 0 1", "0.0 0 0 0 0 0 0 1"], "duplicate"),
-        (["0.5 0 0 0 0 0 0 1", "0.1 0 0 0 0 0 0 1"], "decreasing"),
-        (["0.0 0 0 0 0 0 0 1", "0.1 a 0 0 0 0 0 1"], "not a number"),
-        ([], "no poses"),
-    ],
-)
-def test_bad_trajectory_names_the_line(lines, needle, clip, tmp_path):
-    traj = tmp_path / "traj.txt"
-    traj.write_text("# a comment\n" + "\n".join(lines) + "\n")
-    r, out = _track(clip, tmp_path, poses=traj)
-    _one_line_error(r, traj, needle)
+@pytest.mark.parametrize("kind", BAD_TRAJECTORIES)
+def test_bad_trajectory_names_the_line(kind, refusals):
+    r, traj, out = refusals["poses", kind]
+    _one_line_error(r, traj, BAD_TRAJECTORIES[kind][1])
     assert not out.exists()
 
 
@@ -131,26 +182,13 @@ def test_trajectory_covering_part_of_the_video_flags_the_rest(clip, tmp_path):
         assert np.isnan(f["frames/T_WC"][()][40:]).all()
 
 
-@pytest.mark.parametrize(
-    "content,needle",
-    [
-        (None, "not found"),
-        ('{"fx": 500, "fy": 500, "cx": 160}', "missing keys"),
-        ('{"fx": -5, "fy": 500, "cx": 160, "cy": 120, "width": 320, "height": 240}', "positive"),
-        ('{"fx": 500, "fy": 500, "cx": 900, "cy": 120, "width": 320, "height": 240}', "outside"),
-        ('{"fx": 500, "fy": 500, "cx": 320, "cy": 240, "width": 640, "height": 480}', "640x480 but the video is 320x240"),
-        ("{not json", "not valid JSON"),
-    ],
-)
-def test_bad_intrinsics_are_one_line_errors(content, needle, clip, tmp_path):
-    path = tmp_path / "K.json"
-    if content is not None:
-        path.write_text(content)
-    r, out = _track(clip, tmp_path, intrinsics=path)
-    if content is None:
+@pytest.mark.parametrize("kind", BAD_INTRINSICS)
+def test_bad_intrinsics_are_one_line_errors(kind, refusals):
+    r, path, out = refusals["intrinsics", kind]
+    if BAD_INTRINSICS[kind][0] is None:
         assert r.returncode == 2 and "K.json" in r.stderr
         return
-    _one_line_error(r, path, needle)
+    _one_line_error(r, path, BAD_INTRINSICS[kind][1])
     assert not out.exists()
 
 
@@ -179,9 +217,8 @@ def test_manifest_runs_its_shard_and_skips_finished_outputs(clip, tmp_path):
     r = run_cli(*base, "--shard", "1/2")
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "out1.h5").is_file() and not (tmp_path / "out0.h5").exists()
-    r = run_cli(*base, "--shard", "0/2")
-    assert r.returncode == 0 and (tmp_path / "out0.h5").is_file() and (tmp_path / "out2.h5").is_file()
-    r = run_cli(*base, "--shard", "0/2")
-    assert all(x.get("skipped") for x in json.loads(r.stdout))
-    r = run_cli(*base, "--shard", "3/2")
-    assert r.returncode == 2
+    first, again, bad = run_cli_batch((*base, "--shard", "0/2"), (*base, "--shard", "0/2"), (*base, "--shard", "3/2"))
+    assert first.returncode == 0 and (tmp_path / "out0.h5").is_file() and (tmp_path / "out2.h5").is_file()
+    assert not any(x.get("skipped") for x in json.loads(first.stdout))
+    assert again.returncode == 0 and all(x.get("skipped") for x in json.loads(again.stdout))
+    assert bad.returncode == 2
