@@ -43,6 +43,12 @@ class FilterConfig:
     max_age: int = 45  # frames a person without an observation is predicted before it is lost
     reacquire_gap: int = 2  # unobserved frames after which an observation restarts the history
     prediction_growth: float = 0.02  # the least relative variance growth of a prediction step
+    # while a person is unseen, hold the last posterior's posture θ and its orientation in W
+    # (the motion prior still sets how fast their variances grow, the world root filter moves
+    # the root): the motion model's own rollout of θ and q drifts further than standing still.
+    # Validation (auto ground, val_000-007 / val_008-015): G-MPJPE 427.5 / 388.4 -> 424.8 /
+    # 379.7 mm, PA-MPJPE 56.6 / 64.7 -> 52.2 / 58.6, unobserved 745 / 813 -> 712 / 767.
+    hold_pose_in_gaps: bool = True
     accumulate_shape: bool = True  # β is one person's: fuse it over the track (Kalman), never re-guess it
     root: RootFilterConfig = field(default_factory=RootFilterConfig)  # the world root filter (with a WorldContext)
 
@@ -138,10 +144,14 @@ def motion_prior(model, state: FilterState, T_k: torch.Tensor) -> BodyGaussian:
 def predicted(xi_M: BodyGaussian, state: FilterState, T_k: torch.Tensor, cfg: FilterConfig) -> BodyGaussian:
     """The posterior of a frame without an observation: the motion prior, whose variance cannot
     fall below the previous posterior's (moved into the current camera) grown by
-    ``prediction_growth`` — a prediction without a measurement never gains certainty."""
+    ``prediction_growth`` — a prediction without a measurement never gains certainty. With
+    ``hold_pose_in_gaps`` its mean keeps the previous posterior's posture and orientation in W."""
     prev_k = state.history[-1].transformed(se3.inverse(T_k) @ state.T_hist[:, -1])
     floor = prev_k.logvar + math.log1p(cfg.prediction_growth)
-    return BodyGaussian(xi_M.mean, torch.maximum(xi_M.logvar, floor))
+    mean = xi_M.mean
+    if cfg.hold_pose_in_gaps:
+        mean = BodyState(mean.betas, prev_k.mean.theta, mean.r_CH, prev_k.mean.q_CH)
+    return BodyGaussian(mean, torch.maximum(xi_M.logvar, floor))
 
 
 @dataclass

@@ -61,6 +61,23 @@ def test_one_track_per_person_and_the_same_id_through_an_occlusion(clip, tracks_
     assert root_var[-1] > 1.3 * var[fi.index(GAP[0] - 1)].sum()
 
 
+def test_an_unseen_person_keeps_its_last_posture_and_world_orientation(clip, tracks_file):
+    """FilterConfig.hold_pose_in_gaps: through the gap the emitted posture and the orientation
+    in W are the last observed frame's, while their variances keep growing."""
+    data = read_tracks(tracks_file)
+    seq = read_3dpw(clip / "sequenceFiles/test/synth_000.pkl")
+    owner = _person_of_track(data, seq)
+    tr = data["tracks"][next(t for t, p in owner.items() if p == 0)]
+    fi = list(tr["frame_index"])
+    last, rows = fi.index(GAP[0] - 1), [fi.index(k) for k in GAP]
+    same_rotation = lambda q, r: np.abs(np.abs((q * r).sum(-1)) - 1) < 1e-5  # noqa: E731  (q and -q)
+    assert same_rotation(tr["camera/body_pose"][rows], tr["camera/body_pose"][last]).all()
+    assert same_rotation(tr["world/global_orient"][rows], tr["world/global_orient"][last]).all()
+    assert not same_rotation(tr["camera/body_pose"][fi.index(GAP[-1] + 1)], tr["camera/body_pose"][last]).all()
+    pose_var = tr["camera/body_pose_var"][rows].sum((1, 2))
+    assert np.all(np.diff(pose_var) > 0) and pose_var[0] > tr["camera/body_pose_var"][last].sum()
+
+
 def test_world_root_is_the_camera_root_moved_by_T_WC(tracks_file):
     data = read_tracks(tracks_file)
     T = data["frames"]["T_WC"]
