@@ -45,7 +45,10 @@ DIM = 7  # p (3), v (3), s (1)
 @dataclass
 class RootFilterConfig:
     enabled: bool = True
-    white_fraction: float = 0.3  # of the image prior's along-ray σ that is white noise (the rest: the depth bias s)
+    # of the image prior's along-ray σ that is white noise (the rest: the depth bias s). Validation
+    # (auto ground, posture held in gaps; G-MPJPE val_000-007 + val_008-015 / foot sliding):
+    # 0.2 -> 823.9 / 43.9, 55.5; 0.3 -> 804.5 / 40.3, 51.2; 0.45 -> 797.7 / 37.5, 47.6; 0.6 -> 799.6 / 35.9, 45.6
+    white_fraction: float = 0.45
     bias_drift: float = 0.002  # per frame, the random walk of the relative depth bias s
     velocity_tau: float = 20.0  # frames: the velocity's memory
     accel_sigma: float = 0.004  # m/frame² of velocity process noise (≈ 3.6 m/s² at 30 frames/s)
