@@ -52,6 +52,7 @@ class TrainConfig:
     seed: int = 0
     window: int = 12  # frames per fusion window
     rollout: int = 6  # motion stage: steps predicted from the model's own outputs
+    spike_sigmas: float = 10.0  # skip a batch whose loss is this many robust σ above the recent median (SpikeGuard; 0: off)
     device: str = "cpu"
     loss: LossWeights = field(default_factory=LossWeights)
     model: GloProConfig = field(default_factory=GloProConfig)
@@ -226,6 +227,32 @@ def _average_gradients(params: list[torch.nn.Parameter], world: int) -> None:
             p.grad /= world
 
 
+class SpikeGuard:
+    """Skips the optimiser step of an outlier batch: one whose loss lies more than ``k`` robust
+    σ (1.4826 × the median absolute deviation) above the median of the last ``window`` kept
+    losses, once ``warmup`` are known. A Gaussian NLL can jump by orders of magnitude on one
+    batch (a near-zero variance meets a large error: ~1e8 in a 2,000-step fine-tune of the image
+    stage, see weights/README.md); gradient clipping bounds the step's size but not what it does
+    to Adam's moments, so such a batch is left out altogether. Works on negative losses (an NLL
+    can be below 0)."""
+
+    def __init__(self, k: float = 10.0, window: int = 50, warmup: int = 20):
+        self.k, self.window, self.warmup = k, window, warmup
+        self.recent: list[float] = []
+        self.skipped = 0
+
+    def keep(self, loss: float) -> bool:
+        """Whether to step on a batch of this loss (a kept loss joins the window)."""
+        if len(self.recent) >= self.warmup:
+            med = float(np.median(self.recent))
+            sigma = 1.4826 * float(np.median(np.abs(np.asarray(self.recent) - med)))
+            if loss > med + self.k * max(sigma, 1e-6 * max(1.0, abs(med))):
+                self.skipped += 1
+                return False
+        self.recent = (self.recent + [loss])[-self.window :]
+        return True
+
+
 def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
     """Run one stage; returns the checkpoint path. Under ``torchrun --nproc_per_node N`` the
     processes share the work (per-rank data, averaged gradients); rank 0 writes the outputs.
@@ -269,13 +296,24 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
         if new_log:
             writer.writerow(["epoch", "step", "loss", "seconds", "stage"])
         t0 = time.time()
+        guard = SpikeGuard(k=cfg.spike_sigmas) if cfg.spike_sigmas > 0 else None
         for epoch in range(start_epoch, cfg.epochs):
             model.train()
             running = []
+            skipped_before = guard.skipped if guard else 0
             for step in range(cfg.steps_per_epoch):
                 loss = step_loss()
                 if not torch.isfinite(loss):
                     raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
+                keep = guard is None or guard.keep(loss.item())
+                if world > 1 and guard is not None:  # every rank steps or none does (the gradients are all-reduced)
+                    import torch.distributed as dist
+
+                    flag = torch.tensor([0.0 if keep else 1.0])
+                    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                    keep = flag.item() == 0.0
+                if not keep:
+                    continue
                 opt.zero_grad()
                 loss.backward()
                 if world > 1:
@@ -283,10 +321,16 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                 torch.nn.utils.clip_grad_norm_(params, 5.0)
                 opt.step()
                 running.append(loss.item())
+            skipped = (guard.skipped if guard else 0) - skipped_before
+            if not running:
+                raise GloProError(
+                    f"training diverged at epoch {epoch + 1}: every batch's loss was an outlier ({skipped} skipped)"
+                )
             mean = float(np.mean(running))
             writer.writerow([epoch + 1, (epoch + 1) * cfg.steps_per_epoch, f"{mean:.5f}", f"{time.time() - t0:.1f}", cfg.stage])
             fh.flush()
-            log(f"epoch {epoch + 1}/{cfg.epochs} {cfg.stage} loss {mean:.4f} ({time.time() - t0:.0f} s)")
+            note = f", {skipped} outlier batches skipped" if skipped else ""
+            log(f"epoch {epoch + 1}/{cfg.epochs} {cfg.stage} loss {mean:.4f} ({time.time() - t0:.0f} s{note})")
             if rank == 0:
                 extra = {"epoch": epoch + 1, "train_config": cfg.to_dict(), "stage": cfg.stage, "world_size": world}
                 save_checkpoint(out, model, extra)

@@ -65,3 +65,36 @@ def test_stages_train_with_the_3d_joint_and_world_root_terms(stage, tiny_data, t
     cfg = TrainConfig(**{**base.__dict__, "stage": stage, "out": str(out), "loss": LossWeights(joints3d=1.0, root_world=1.0)})
     train(cfg, log=lambda m: None)
     assert np.isfinite(float((tmp_path / f"{stage}.csv").read_text().splitlines()[1].split(",")[2]))
+
+
+def test_spike_guard_skips_an_outlier_batch_and_keeps_the_rest():
+    from glopro_cli.train.trainer import SpikeGuard
+
+    rng = np.random.default_rng(0)
+    losses = list(-300 + 5 * rng.standard_normal(60))  # an NLL, below 0, noisy
+    losses[40] = 1e8  # a near-zero variance met a large error
+    losses[50] = -300 + 30  # high, but within 10 robust σ
+    guard = SpikeGuard()
+    kept = [guard.keep(x) for x in losses]
+    assert kept.count(False) == 1 and not kept[40] and kept[50]
+    assert guard.skipped == 1 and max(guard.recent) < 0  # the spike never joins the window
+
+
+def test_training_skips_a_spiking_batch_and_says_so(tiny_data, tmp_path, monkeypatch):
+    import glopro_cli.train.trainer as T
+
+    _, base = tiny_data
+    calls = {"n": 0}
+    real = T.motion_loss
+
+    def spiking(*a, **kw):
+        calls["n"] += 1
+        loss = real(*a, **kw)
+        return loss.abs() * 1e6 if calls["n"] == 25 else loss  # far above the recent losses
+
+    monkeypatch.setattr(T, "motion_loss", spiking)
+    logs = []
+    cfg = TrainConfig(**{**base.__dict__, "stage": "motion", "out": str(tmp_path / "m.pt"), "steps_per_epoch": 30})
+    train(cfg, log=logs.append)
+    assert calls["n"] == 30
+    assert any("1 outlier batches skipped" in m for m in logs), logs
