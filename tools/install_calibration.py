@@ -4,6 +4,10 @@ weights stay as they are), and the checkpoints that share that file's motion mod
 (``glopro_hmr.pt``) are re-pointed at its new sha256.
 
     python tools/install_calibration.py runs/glopro_lift_calibrated.pt --weights weights/
+
+With ``--whole`` the calibrated checkpoint is installed whole, in fp16 (an image model retrained
+from the shipped one): its motion model and fusion must equal the target's, which the sharing
+checkpoints use.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from pathlib import Path
 import torch
 
 from glopro_cli.io.atomic import atomic_path
-from glopro_cli.models.checkpoint import load_checkpoint, write_calibration
+from glopro_cli.models.checkpoint import SHARED_PARTS, load_checkpoint, save_checkpoint, write_calibration
 from glopro_cli.paths import sha256_of
 
 
@@ -24,6 +28,7 @@ def main() -> None:
     ap.add_argument("calibrated", type=Path)
     ap.add_argument("--weights", type=Path, default=Path("weights"))
     ap.add_argument("--into", default="glopro_lift.pt", help="the shipped checkpoint that gets the calibration")
+    ap.add_argument("--whole", action="store_true", help="install the weights too (same motion model and fusion)")
     args = ap.parse_args()
     target = args.weights / args.into
     cal = load_checkpoint(args.calibrated)[0].calibration
@@ -34,7 +39,15 @@ def main() -> None:
         if shared and shared["file"] == target.name:
             load_checkpoint(other)  # loads with the old file: nothing is re-pointed that was broken
             sharing.append((other, blob, shared))
-    write_calibration(target, target, cal)
+    if args.whole:
+        new, extra = load_checkpoint(args.calibrated)
+        old = load_checkpoint(target)[0].state_dict()
+        for k, v in new.state_dict().items():
+            if k.startswith(SHARED_PARTS) and not torch.equal(v.half().float(), old[k]):
+                raise SystemExit(f"{k} of {args.calibrated} differs from {target.name}'s, which other checkpoints share")
+        save_checkpoint(target, new, {**extra, "installed_from": args.calibrated.name}, half=True)
+    else:
+        write_calibration(target, target, cal)
     for other, blob, shared in sharing:
         blob["shared"] = json.dumps({**shared, "sha256": sha256_of(target)})
         with atomic_path(other) as tmp:
