@@ -31,7 +31,8 @@ def main() -> None:
     ap.add_argument("--whole", action="store_true", help="install the weights too (same motion model and fusion)")
     args = ap.parse_args()
     target = args.weights / args.into
-    cal = load_checkpoint(args.calibrated)[0].calibration
+    new, extra = load_checkpoint(args.calibrated)
+    cal = new.calibration
     sharing = []
     for other in sorted(args.weights.glob("*.pt")):
         blob = torch.load(other, map_location="cpu", weights_only=True)
@@ -40,7 +41,6 @@ def main() -> None:
             load_checkpoint(other)  # loads with the old file: nothing is re-pointed that was broken
             sharing.append((other, blob, shared))
     if args.whole:
-        new, extra = load_checkpoint(args.calibrated)
         old = load_checkpoint(target)[0].state_dict()
         for k, v in new.state_dict().items():
             if k.startswith(SHARED_PARTS) and not torch.equal(v.half().float(), old[k]):

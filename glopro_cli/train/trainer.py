@@ -297,6 +297,8 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
             writer.writerow(["epoch", "step", "loss", "seconds", "stage"])
         t0 = time.time()
         guard = SpikeGuard(k=cfg.spike_sigmas) if cfg.spike_sigmas > 0 else None
+        if world > 1:
+            import torch.distributed as dist
         for epoch in range(start_epoch, cfg.epochs):
             model.train()
             running = []
@@ -307,8 +309,6 @@ def train(cfg: TrainConfig, log: Callable[[str], None] = print) -> Path:
                     raise GloProError(f"training diverged at epoch {epoch + 1}, step {step + 1} (loss {float(loss)})")
                 keep = guard is None or guard.keep(loss.item())
                 if world > 1 and guard is not None:  # every rank steps or none does (the gradients are all-reduced)
-                    import torch.distributed as dist
-
                     flag = torch.tensor([0.0 if keep else 1.0])
                     dist.all_reduce(flag, op=dist.ReduceOp.MAX)
                     keep = flag.item() == 0.0
