@@ -18,7 +18,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import roma
 import torch
 
 from ..body.joints import N_SMPL_JOINTS
@@ -34,6 +33,8 @@ EULER = "ZYX"  # roma's intrinsic convention for the same product
 
 def euler_degrees(q: np.ndarray) -> np.ndarray:
     """xyzw quaternions (..., 4) -> (..., 3) intrinsic Z, Y, X angles in degrees."""
+    import roma  # here, not at the top: its import loads torch._dynamo (~1.4 s), which no other command needs
+
     R = roma.unitquat_to_rotmat(torch.as_tensor(q, dtype=torch.float64))
     return roma.rotmat_to_euler(EULER, R, degrees=True).numpy()
 

@@ -40,6 +40,10 @@ BLOCK_SLICES = {
     "r_z": slice(_r + 2, _r + 3),
     "q_CH": ErrSlices.q_CH,
 }
+# the block of each of the 85 dimensions (BLOCKS tile them in order)
+_BLOCK_OF_DIM = torch.tensor(
+    [j for j, name in enumerate(BLOCKS) for _ in range(BLOCK_SLICES[name].stop - BLOCK_SLICES[name].start)]
+)
 # regime r holds the frames with EDGES[r-1] < misses <= EDGES[r] (0: observed); beyond the last
 # edge the filter has lost the person, so the last regime also takes anything further
 EDGES = (0, 5, 15, 45)
@@ -138,16 +142,14 @@ def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k) -> torch
     """The map of the module docstring, differentiable in its parameters: logvar (B,85), r_CH
     (B,3) the root means; a, s, c (B,blocks) or (blocks,); k (B,) or a scalar."""
     B = logvar.shape[0]
-    a, s, c = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS)) for x in (a, s, c))
+    # each block's parameters spread over its dimensions (BLOCKS tile the 85 in order)
+    a, s, c = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c))
     k = torch.as_tensor(k, dtype=logvar.dtype).expand(B)
-    blocks = {}
-    for j, name in enumerate(BLOCKS):
-        cj = c[:, j : j + 1]
-        blocks[name] = cj + a[:, j : j + 1] + s[:, j : j + 1] * (logvar[:, BLOCK_SLICES[name]] - cj)
+    out = c + a + s * (logvar - c)
+    r = ErrSlices.r_CH.start
     tan2 = (r_CH[:, :2] / r_CH[:, 2:3].abs().clamp_min(0.1)) ** 2  # (x/z)², (y/z)² of the ray
-    lateral = torch.cat([blocks["r_x"], blocks["r_y"]], -1).exp() + k[:, None] * tan2 * blocks["r_z"].exp()
-    blocks["r_x"], blocks["r_y"] = lateral[:, :1].log(), lateral[:, 1:].log()
-    return torch.cat([blocks[name] for name in BLOCKS], -1)  # BLOCKS tile the 85 in order
+    lateral = out[:, r : r + 2].exp() + k[:, None] * tan2 * out[:, r + 2 : r + 3].exp()
+    return torch.cat([out[:, :r], lateral.log(), out[:, r + 2 :]], -1)
 
 
 def full_root_cov(logvar: torch.Tensor, root_cov: torch.Tensor | None = None) -> torch.Tensor:

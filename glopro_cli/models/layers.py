@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 
-import roma
 import torch
 from torch import nn
 
@@ -47,7 +46,11 @@ class ResMLP(nn.Module):
 
 def rot6d_to_rotmat(x: torch.Tensor) -> torch.Tensor:
     """(…,6) -> rotation matrices (…,3,3): the first two columns, Gram-Schmidt orthonormalised."""
-    return roma.special_gramschmidt(x.reshape(*x.shape[:-1], 2, 3).transpose(-1, -2), epsilon=1e-8)
+    a, b = x.reshape(*x.shape[:-1], 2, 3).unbind(-2)
+    a = a / a.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    b = b - (a * b).sum(-1, keepdim=True) * a
+    b = b / b.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return torch.stack([a, b, torch.linalg.cross(a, b)], -1)
 
 
 def rotmat_to_rot6d(R: torch.Tensor) -> torch.Tensor:

@@ -59,3 +59,38 @@ def test_se3_quat_trans_round_trip():
     q2, t2 = se3.to_quat_trans(se3.from_quat_trans(q, t))
     assert torch.allclose(t2, t)
     assert torch.allclose(q2 * torch.sign(q2[3]), q * torch.sign(q[3]), atol=1e-12)
+
+
+def test_the_lean_conversions_agree_with_roma():
+    """The conversions the filter runs per frame are constant-matrix products here; roma is the
+    reference (float64 and float32, angles from 1e-8 rad to near π, gradients included)."""
+    import math
+
+    import roma
+
+    from glopro_cli.geometry.rotations import quat_conj, quat_product, quat_to_rotvec, rotmat_to_quat
+    from glopro_cli.models.layers import rot6d_to_rotmat
+
+    torch.manual_seed(0)
+    for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 1e-6)):
+        q, p = roma.random_unitquat((400,), dtype=dtype), roma.random_unitquat((400,), dtype=dtype)
+        torch.testing.assert_close(quat_to_rotmat(q), roma.unitquat_to_rotmat(q), atol=tol, rtol=0)
+        torch.testing.assert_close(quat_product(p, q), roma.quat_product(p, q), atol=tol, rtol=0)
+        torch.testing.assert_close(quat_conj(q), roma.quat_conjugation(q), atol=0, rtol=0)
+        R = roma.unitquat_to_rotmat(q)
+        mine, ref = rotmat_to_quat(R), roma.rotmat_to_unitquat(R)
+        same_sign = torch.where((mine * ref).sum(-1, keepdim=True) < 0, -mine, mine)
+        torch.testing.assert_close(same_sign, ref, atol=10 * tol, rtol=0)
+        angles = torch.logspace(-8, math.log10(math.pi - 1e-3), 400, dtype=dtype)[:, None]
+        v = torch.nn.functional.normalize(torch.randn(400, 3, dtype=dtype), dim=-1) * angles
+        torch.testing.assert_close(rotvec_to_quat(v), roma.rotvec_to_unitquat(v), atol=tol, rtol=0)
+        torch.testing.assert_close(quat_to_rotvec(q), roma.unitquat_to_rotvec(q, shortest_arc=True), atol=10 * tol, rtol=0)
+        torch.testing.assert_close(quat_to_rotvec(rotvec_to_quat(v)), v, atol=10 * tol, rtol=0)
+        six = torch.randn(400, 6, dtype=dtype)
+        ref6 = roma.special_gramschmidt(six.reshape(400, 2, 3).transpose(-1, -2), epsilon=1e-8)
+        torch.testing.assert_close(rot6d_to_rotmat(six), ref6, atol=tol, rtol=0)
+    x = (torch.randn(8, 3, dtype=torch.float64) * 0.7).requires_grad_()
+    assert torch.autograd.gradcheck(lambda a: quat_to_rotvec(quat_product(rotvec_to_quat(a), rotvec_to_quat(a))), (x,))
+    zero = torch.zeros(2, 3, requires_grad=True)
+    quat_to_rotvec(rotvec_to_quat(zero)).sum().backward()
+    assert torch.isfinite(zero.grad).all()  # the identity has a finite gradient (the series branch)
