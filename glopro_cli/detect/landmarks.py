@@ -91,31 +91,27 @@ def heatmap_gaussians(heatmap: np.ndarray, uv_crop: np.ndarray) -> tuple[np.ndar
     pos = uv_crop[:L] / cell
     r = HEATMAP_KERNEL // 2
     offs = np.arange(-r, r + 1)
-    mean = pos.copy()
-    cov = np.empty((L, 2, 2))
-    confident = np.zeros(L, bool)
-    for j in range(L):
-        col, row = int(np.floor(pos[j, 0])), int(np.floor(pos[j, 1]))
-        cols, rows = col + offs, row + offs
-        cols, rows = cols[(cols >= 0) & (cols < w)], rows[(rows >= 0) & (rows < h)]
-        if cols.size == 0 or rows.size == 0:  # regressed outside the crop: nothing to refine with
-            cov[j] = np.eye(2) * (UNSURE_VAR_CELLS2 + COV_FLOOR_CELLS2)
-            continue
-        p = sigmoid(heatmap[rows[:, None], cols[None, :], j])
-        total = p.sum()
-        gx, gy = np.meshgrid(cols + 0.5, rows + 0.5)
-        if total > 1e-9:
-            m = np.array([(p * gx).sum(), (p * gy).sum()]) / total
-            d = np.stack([gx - m[0], gy - m[1]], -1).reshape(-1, 2)
-            moment = (d * p.reshape(-1, 1)).T @ d / total
-        else:
-            m, moment = pos[j], np.zeros((2, 2))
-        confident[j] = p.max() > HEATMAP_MIN_CONFIDENCE
-        if confident[j]:
-            mean[j] = m
-            cov[j] = moment + np.eye(2) * COV_FLOOR_CELLS2
-        else:
-            cov[j] = moment + np.eye(2) * (UNSURE_VAR_CELLS2 + COV_FLOOR_CELLS2)
+    # every landmark's K×K window at once (rows × cols); cells outside the heatmap weigh 0
+    cr = np.floor(pos).astype(np.int64)  # (L, 2) the cell under each regressed position: col, row
+    cols, rows = cr[:, 0:1] + offs, cr[:, 1:2] + offs  # (L, K)
+    col_ok, row_ok = (cols >= 0) & (cols < w), (rows >= 0) & (rows < h)
+    inside = col_ok.any(1) & row_ok.any(1)  # else regressed outside the crop: nothing to refine with
+    logits = heatmap[np.clip(rows, 0, h - 1)[:, :, None], np.clip(cols, 0, w - 1)[:, None, :], np.arange(L)[:, None, None]]
+    p = sigmoid(logits) * (row_ok[:, :, None] & col_ok[:, None, :])
+    gx = np.broadcast_to((cols + 0.5)[:, None, :], p.shape)
+    gy = np.broadcast_to((rows + 0.5)[:, :, None], p.shape)
+    total = p.sum((1, 2))
+    weighed = total > 1e-9
+    safe = np.where(weighed, total, 1.0)
+    m = np.stack([(p * gx).sum((1, 2)), (p * gy).sum((1, 2))], -1) / safe[:, None]
+    m = np.where(weighed[:, None], m, pos)
+    d = np.stack([gx - m[:, None, None, 0], gy - m[:, None, None, 1]], -1).reshape(L, -1, 2)  # (L, K², 2)
+    moment = np.einsum("lk,lki,lkj->lij", p.reshape(L, -1), d, d) / safe[:, None, None]
+    moment[~weighed] = 0.0
+    confident = inside & (p.max((1, 2)) > HEATMAP_MIN_CONFIDENCE)
+    mean = np.where(confident[:, None], m, pos)
+    floor = np.where(confident, COV_FLOOR_CELLS2, UNSURE_VAR_CELLS2 + COV_FLOOR_CELLS2)
+    cov = moment + floor[:, None, None] * np.eye(2)
     return mean, 0.5 * (cov + cov.transpose(0, 2, 1)), confident
 
 
