@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 
 from ..errors import GloProError
-from .anchors import INPUT_SIZE, decode_detections
+from .anchors import ANCHORS, INPUT_SIZE, decode_detections, sigmoid
 from .detection import Detection
 from .fetch import DETECTOR, FETCH_HINT, LANDMARKS, ensure_models
 from .landmarks import ROI_SCALE, Roi, decode_landmarks
@@ -174,12 +174,13 @@ class BlazePose:
         # letterbox with warpAffine (bilinear, zero border): a plain resize lost detections
         x = cv2.warpAffine(image, M, (INPUT_SIZE, INPUT_SIZE), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         self.detector.run(x.astype(np.float32) * (2.0 / 255.0) - 1.0)
-        boxes, kps, scores = decode_detections(self.detector.get(self._boxes), self.detector.get(self._scores))
-        keep = scores >= self.min_score
+        raw_scores = self.detector.get(self._scores).reshape(-1)
+        keep = sigmoid(raw_scores.astype(np.float64)) >= self.min_score  # decode only the anchors that pass
+        boxes, kps, scores = decode_detections(self.detector.get(self._boxes)[keep], raw_scores[keep], ANCHORS[keep])
         # normalised input coordinates span the region: continuous [0, 1] -> pixel centres
         origin = np.array([cx, cy]) - side / 2.0
         to_px = lambda p: origin + p * side  # noqa: E731
-        return to_px(boxes[keep].reshape(-1, 2, 2)).reshape(-1, 4), to_px(kps[keep]), scores[keep]
+        return to_px(boxes.reshape(-1, 2, 2)).reshape(-1, 4), to_px(kps), scores
 
     def detect(self, image_rgb: np.ndarray, share: tuple[int, int] = (0, 1)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Person detector alone over the frame and its tiles, merged by weighted NMS at IoU 0.3;
