@@ -148,7 +148,7 @@ def synth(
     out: Path = typer.Option(..., "--out", "-o", help="Output folder (3DPW layout)."),
     sequences: int = typer.Option(1, "--sequences", min=1, help="Number of sequences."),
     frames: int = typer.Option(300, "--frames", min=2, help="Frames per sequence (30 fps)."),
-    persons: int = typer.Option(2, "--persons", min=1, max=6, help="People per sequence."),
+    persons: int = typer.Option(2, "--persons", min=1, max=8, help="People per sequence."),
     camera: Camera = typer.Option(Camera.mixed, "--camera", help="Camera rig (mixed: drawn per sequence)."),
     resolution: str | None = typer.Option(None, "--resolution", help="WxH, e.g. 640x480 (default: drawn per sequence)."),
     split: str = typer.Option("train", "--split", help="3DPW split folder under sequenceFiles/."),

@@ -126,6 +126,8 @@ def run_bench(weights: Path, video: Path | None = None, repeats: int = 30, sampl
     out.update(_bench_scaling(model, body))
     log("end to end")
     out.update(_bench_end_to_end(video, weights))
+    log(f"crowded clip ({CROWD['persons']} people, {CROWD['resolution'][0]}x{CROWD['resolution'][1]}, rendered)")
+    out.update({f"crowd_{k}": v for k, v in _bench_crowd(weights, body).items()})
     out["peak_rss_MB"] = _peak_rss_mb()
     return out
 
@@ -272,3 +274,27 @@ def _bench_end_to_end(video: Path, weights: Path) -> dict:
         "end_to_end_frames": s["frames"],
         "end_to_end_person_frames_per_s": s["fps"] * (s["observed"] + s["predicted"]) / max(s["frames"], 1),
     }
+
+
+# the crowded clip: a static camera, 7 people, PAL-sized frames
+CROWD = {"persons": 7, "resolution": (768, 576), "frames": 90, "seed": 4242}
+
+
+def _bench_crowd(weights: Path, body) -> dict:
+    """The floor and `glopro track` on a rendered crowded clip (``CROWD``), made in a temporary
+    folder with `glopro synth`'s renderer; also how many people the tracker kept per frame."""
+    from ..synth.scene import SynthConfig, make_sequence
+
+    cfg = SynthConfig(
+        frames=CROWD["frames"],
+        persons=CROWD["persons"],
+        camera="static",
+        resolution=CROWD["resolution"],
+        seed=CROWD["seed"],
+        occluders=0,
+        images=False,
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        make_sequence(body, cfg, 0, Path(tmp), single=True)
+        res = _bench_end_to_end(Path(tmp) / "video.mp4", weights)
+    return {"persons": CROWD["persons"], **res}

@@ -281,12 +281,15 @@ def generate_people(
     model: BodyModel, n_people: int, n_frames: int, rng: np.random.Generator, min_distance: float = 0.9
 ) -> list[PersonMotion]:
     """Several people on non-colliding paths: each wanders around its own home point, and a
-    person is re-drawn (up to 30 times) while it comes closer than ``min_distance`` to another."""
+    person is re-drawn (up to 30 times) while it comes closer than ``min_distance`` to another.
+    Homes lie in a square of ±3 m, grown with the crowd beyond 4 people (a crowd of 8 needs
+    room for homes 2.5 m apart)."""
     people: list[PersonMotion] = []
     homes = []
+    half = 3.0 * max(1.0, n_people / 4)
     for _person in range(n_people):
         for _attempt in range(30):
-            home = rng.uniform(-3.0, 3.0, 2) + np.array([0.0, 0.0])
+            home = rng.uniform(-half, half, 2)
             if any(np.linalg.norm(home - h) < 2.5 for h in homes):
                 continue
             p = generate_person(model, n_frames, rng, home, home_radius=1.8)

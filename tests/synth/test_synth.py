@@ -189,3 +189,13 @@ def test_demo_ground_truth_is_what_its_documented_command_makes(open_model):
         "glopro synth --out examples/demo --frames 300 --persons 2 --camera follow --resolution 640x480 --seed 7 --split test --prefix demo --no-images"
         in (root.parent / "README.md").read_text()
     )
+
+
+def test_a_crowd_of_eight_is_placed_without_collisions(open_model):
+    from glopro_cli.synth.motion import generate_people
+
+    people = generate_people(open_model, 8, 60, np.random.default_rng(4242))
+    assert len(people) == 8
+    for i, p in enumerate(people):
+        for q in people[i + 1 :]:
+            assert np.linalg.norm((p.r_WH - q.r_WH)[:, [0, 2]], axis=1).min() >= 0.9
