@@ -230,7 +230,8 @@ def train_cmd(
         from .train.trainer import prepare_caches
 
         with _LazyBar() as bar:
-            prepare_caches(cfg, prepare.value, progress=bar.tasks)
+            built = prepare_caches(cfg, prepare.value, progress=bar.tasks)
+        err.print(f"{prepare.value}: built {built} cache(s) for the splits {cfg.train_split}, {cfg.val_split}", highlight=False)
         return
     path = run_training(cfg, config, log=lambda m: err.print(m, highlight=False))
     typer.echo(json.dumps({"checkpoint": str(path), "stage": cfg.stage}))

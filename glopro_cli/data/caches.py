@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+from ..errors import GloProError
 from ..io.threedpw import read_3dpw
 from .observations import build_crops, build_observations, cache_path, crops_path
 from .sequences import sequence_files
@@ -23,8 +24,13 @@ def _build_missing(
     progress: Progress | None,
 ) -> int:
     """Build every sequence of ``splits`` whose cache file (``cached(name)``) is missing; a cache
-    that exists is kept (delete it to rebuild). Returns how many were built."""
+    that exists is kept (delete it to rebuild). Returns how many were built; no sequence in
+    any of ``splits`` is an error (a wrong split name would otherwise build nothing, silently)."""
+    splits = list(splits)
     files = [f for s in splits for f in sequence_files(root, s)]
+    if not files:
+        where = ", ".join(f"sequenceFiles/{s}/" for s in splits)
+        raise GloProError(f"no sequences in {where}: nothing to prepare (--set train_split=NAME picks another split)", root)
     todo = [f for f in files if not cached(read_3dpw(f).name).is_file()]
     if not todo:
         return 0

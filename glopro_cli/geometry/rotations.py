@@ -27,10 +27,17 @@ import torch
 _X, _Y, _Z, _W = range(4)
 
 
-@functools.cache
 def _constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """(16,9) outer(q, q) -> R; (16,4) outer(p, q) -> p ⊗ q; (9,16) R -> Markley's 4×4 matrix
-    4 q qᵀ (its part linear in R) and (16,) its constant part."""
+    4 q qᵀ (its part linear in R) and (16,) its constant part. Made once per dtype and device,
+    outside inference mode (the first call may come from the tracker, and training would then
+    refuse inference tensors in its graph)."""
+    with torch.inference_mode(False):
+        return _make_constants(dtype, device)
+
+
+@functools.cache
+def _make_constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     to_R = torch.zeros(16, 9, dtype=torch.float64)
 
     def quad(r: int, c: int, *terms: tuple[float, int, int]) -> None:

@@ -94,3 +94,16 @@ def test_the_lean_conversions_agree_with_roma():
     zero = torch.zeros(2, 3, requires_grad=True)
     quat_to_rotvec(rotvec_to_quat(zero)).sum().backward()
     assert torch.isfinite(zero.grad).all()  # the identity has a finite gradient (the series branch)
+
+
+def test_conversions_first_used_in_inference_mode_still_train():
+    """The constant matrices are made once: if the tracker (inference mode) makes them first,
+    a training step afterwards must still get a gradient through them."""
+    from glopro_cli.geometry import rotations
+
+    rotations._make_constants.cache_clear()
+    with torch.inference_mode():
+        quat_to_rotmat(torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=torch.float64))
+    q = torch.tensor([[0.0, 0.0, 0.1, 1.0]], dtype=torch.float64, requires_grad=True)
+    quat_to_rotmat(q).sum().backward()
+    assert q.grad is not None and torch.isfinite(q.grad).all()

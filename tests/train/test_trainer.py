@@ -20,6 +20,15 @@ def tiny_data(tmp_path_factory):
     return root, base
 
 
+def test_preparing_splits_that_hold_no_sequence_is_an_error_not_a_silent_no_op(tiny_data):
+    from glopro_cli.errors import GloProError
+
+    root, base = tiny_data
+    cfg = TrainConfig(**{**base.__dict__, "train_split": "test", "val_split": "nope"})
+    with pytest.raises(GloProError, match=r"no sequences in sequenceFiles/test/, sequenceFiles/nope/"):
+        prepare_caches(cfg, "gt")
+
+
 @pytest.mark.parametrize("stage", ["image", "motion", "fusion"])
 def test_each_stage_trains_and_writes_a_loadable_checkpoint(stage, tiny_data, tmp_path):
     root, base = tiny_data
