@@ -8,8 +8,9 @@ each person's root carries a Gaussian in W over position p, velocity v and the i
 depth bias s (7 numbers, full 7×7 covariance), updated by a Kalman filter:
 
 - predict: ``p ← p + v``, ``v ← a v`` per frame (velocity damped with time constant
-  ``velocity_tau``: people stop and turn, so an old velocity is worth less), with process noise
-  on the velocity; s drifts slowly (a random walk);
+  ``velocity_tau``, and the shorter ``gap_velocity_tau`` while the person is unseen: people
+  stop and turn, so an old velocity is worth less), with process noise on the velocity; s
+  drifts slowly (a random walk);
 - image measurement: the image prior's root moved into W, ``z = p + s (p − c) + w`` with c the
   camera centre. The depth error of one image is mostly a bias that persists over a track (one
   view cannot tell a short near person from a tall far one, frame after frame), so only
@@ -51,6 +52,11 @@ class RootFilterConfig:
     white_fraction: float = 0.45
     bias_drift: float = 0.002  # per frame, the random walk of the relative depth bias s
     velocity_tau: float = 20.0  # frames: the velocity's memory
+    # frames: the velocity's memory while the person is unseen (0: velocity_tau). Nothing
+    # measures the gait then, and people stop and turn: an old velocity is worth less. Validation
+    # (auto ground, val_000-007 + val_008-015, G-MPJPE summed / foot sliding): off (20) 766.1 /
+    # 36.9, 47.1; 10 -> 755.1; 5 -> 753.1 / 35.2, 44.2; 2 -> 769.6
+    gap_velocity_tau: float = 5.0
     accel_sigma: float = 0.004  # m/frame² of velocity process noise (≈ 3.6 m/s² at 30 frames/s)
     birth_velocity_sigma: float = 0.05  # m/frame (1.5 m/s) for a new person
     lateral_floor: float = 0.01  # m: the least 1-σ across the ray an image measurement has
@@ -97,19 +103,25 @@ class RootBelief:
         return RootBelief(torch.where(mask[:, None], a.x, b.x), torch.where(mask[:, None, None], a.P, b.P))
 
 
-def predict(b: RootBelief, cfg: RootFilterConfig) -> RootBelief:
-    """One frame of damped constant velocity."""
+def predict(b: RootBelief, cfg: RootFilterConfig, unseen: torch.Tensor | None = None) -> RootBelief:
+    """One frame of damped constant velocity; ``unseen`` (B,) bool: the rows without an
+    observation at this frame, damped with ``gap_velocity_tau`` where it is set."""
     a = math.exp(-1.0 / cfg.velocity_tau)
     F = torch.eye(DIM, dtype=b.x.dtype)
     F[:3, 3:6] = torch.eye(3)
     F[3:6, 3:6] *= a
+    if unseen is not None and cfg.gap_velocity_tau > 0 and bool(unseen.any()):
+        F_gap = F.clone()
+        F_gap[3:6, 3:6] = math.exp(-1.0 / cfg.gap_velocity_tau) * torch.eye(3, dtype=b.x.dtype)
+        F = torch.where(unseen[:, None, None], F_gap, F)  # (B,7,7)
     Q = torch.zeros(DIM, DIM, dtype=b.x.dtype)
     q = cfg.accel_sigma**2
     Q[:3, :3] = 0.25 * q * torch.eye(3)  # the position share of one frame's random acceleration
     Q[:3, 3:6] = Q[3:6, :3] = 0.5 * q * torch.eye(3)
     Q[3:6, 3:6] = q * torch.eye(3)
     Q[6, 6] = cfg.bias_drift**2
-    return RootBelief(b.x @ F.T, F @ b.P @ F.T + Q)
+    Ft = F.transpose(-1, -2)
+    return RootBelief((b.x[..., None, :] @ Ft)[..., 0, :], F @ b.P @ Ft + Q)
 
 
 def ray_variances(r_C: torch.Tensor, var_C: torch.Tensor, cfg: RootFilterConfig) -> tuple[torch.Tensor, torch.Tensor]:

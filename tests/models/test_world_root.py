@@ -149,3 +149,15 @@ def test_beta_variance_shrinks_over_a_track():
         var_beta.append(float(post.var[0, :10].mean()))
     assert all(b <= a * (1 + 1e-6) for a, b in zip(var_beta, var_beta[1:]))
     assert var_beta[-1] < 0.2 * var_beta[0]
+
+
+def test_an_unseen_person_s_velocity_fades_faster_than_a_seen_one_s():
+    cfg = RF.RootFilterConfig()
+    assert 0 < cfg.gap_velocity_tau < cfg.velocity_tau
+    b = RF.birth(torch.tensor([[0.0, 0.0, 5.0]] * 2), torch.full((2, 3), 0.04), torch.eye(4).expand(2, 4, 4), cfg)
+    b.x[:, 3:6] = torch.tensor([0.03, 0.0, 0.01])
+    out = RF.predict(b, cfg, unseen=torch.tensor([False, True]))
+    torch.testing.assert_close(out.x[0, 3:6], b.x[0, 3:6] * math.exp(-1 / cfg.velocity_tau))
+    torch.testing.assert_close(out.x[1, 3:6], b.x[1, 3:6] * math.exp(-1 / cfg.gap_velocity_tau))
+    torch.testing.assert_close(out.x[:, :3], b.x[:, :3] + b.x[:, 3:6])  # both moved by the old velocity
+    torch.testing.assert_close(RF.predict(b, cfg).x, RF.predict(b, cfg, unseen=torch.tensor([False, False])).x)
