@@ -272,7 +272,7 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
     T = T_k if use_world else torch.eye(4, dtype=T_k.dtype).expand(B, 4, 4)
     has = state.has_history
     prev = state.root if state.root is not None else RootBelief.empty(B)
-    b = RF.predict(prev, rc, ~observed & has)
+    b = RF.predict(prev, rc, ~observed & has, T[:, :3, 3])
     if xi_M is not None and rc.motion_velocity_sigma > 0:
         # the motion model's displacement from the last posterior's root, in W
         last_W = (state.T_hist[:, -1, :3, :3] @ state.history[-1].mean.r_CH[..., None])[..., 0] + state.T_hist[:, -1, :3, 3]

@@ -8,9 +8,10 @@ each person's root carries a Gaussian in W over position p, velocity v and the i
 depth bias s (7 numbers, full 7×7 covariance), updated by a Kalman filter:
 
 - predict: ``p ← p + v``, ``v ← a v`` per frame (velocity damped with time constant
-  ``velocity_tau``, and the shorter ``gap_velocity_tau`` while the person is unseen: people
-  stop and turn, so an old velocity is worth less), with process noise on the velocity; s
-  drifts slowly (a random walk);
+  ``velocity_tau``: people stop and turn, so an old velocity is worth less; while the person
+  is unseen its component along the viewing ray, which the image measures poorly, fades with
+  the shorter ``gap_velocity_tau``), with process noise on the velocity; s drifts slowly (a
+  random walk);
 - image measurement: the image prior's root moved into W, ``z = p + s (p − c) + w`` with c the
   camera centre. The depth error of one image is mostly a bias that persists over a track (one
   view cannot tell a short near person from a tall far one, frame after frame), so only
@@ -57,6 +58,11 @@ class RootFilterConfig:
     # (auto ground, val_000-007 + val_008-015, G-MPJPE summed / foot sliding): off (20) 766.1 /
     # 36.9, 47.1; 10 -> 755.1; 5 -> 753.1 / 35.2, 44.2; 2 -> 769.6
     gap_velocity_tau: float = 5.0
+    # only the velocity along the viewing ray fades so: the image measures the lateral one well,
+    # the depth one poorly. Validation (the fusion fine-tune's weights, same halves): 727.0 (all
+    # axes) vs 729.9 mm, unobserved 752.5 / 765.6 vs 730.9 / 763.1 mm; on examples/demo MOTA
+    # 0.704 -> 0.778, IDF1 0.855 -> 0.887 (the predicted boxes keep up with a person crossing)
+    gap_along_ray: bool = True
     accel_sigma: float = 0.004  # m/frame² of velocity process noise (≈ 3.6 m/s² at 30 frames/s)
     birth_velocity_sigma: float = 0.05  # m/frame (1.5 m/s) for a new person
     lateral_floor: float = 0.01  # m: the least 1-σ across the ray an image measurement has
@@ -103,16 +109,26 @@ class RootBelief:
         return RootBelief(torch.where(mask[:, None], a.x, b.x), torch.where(mask[:, None, None], a.P, b.P))
 
 
-def predict(b: RootBelief, cfg: RootFilterConfig, unseen: torch.Tensor | None = None) -> RootBelief:
+def predict(
+    b: RootBelief, cfg: RootFilterConfig, unseen: torch.Tensor | None = None, eye_W: torch.Tensor | None = None
+) -> RootBelief:
     """One frame of damped constant velocity; ``unseen`` (B,) bool: the rows without an
-    observation at this frame, damped with ``gap_velocity_tau`` where it is set."""
+    observation at this frame, damped with ``gap_velocity_tau`` where it is set — only along
+    the viewing ray when ``eye_W`` (B,3), the camera centres, is given and ``gap_along_ray``."""
     a = math.exp(-1.0 / cfg.velocity_tau)
     F = torch.eye(DIM, dtype=b.x.dtype)
     F[:3, 3:6] = torch.eye(3)
     F[3:6, 3:6] *= a
     if unseen is not None and cfg.gap_velocity_tau > 0 and bool(unseen.any()):
-        F_gap = F.clone()
-        F_gap[3:6, 3:6] = math.exp(-1.0 / cfg.gap_velocity_tau) * torch.eye(3, dtype=b.x.dtype)
+        a_gap = math.exp(-1.0 / cfg.gap_velocity_tau)
+        F_gap = F.expand(b.x.shape[0], DIM, DIM).clone()
+        eye3 = torch.eye(3, dtype=b.x.dtype)
+        if eye_W is not None and cfg.gap_along_ray:
+            u = b.x[:, :3] - eye_W.to(b.x.dtype)
+            u = u / u.norm(dim=-1, keepdim=True).clamp_min(1e-6)
+            F_gap[:, 3:6, 3:6] = a * eye3 + (a_gap - a) * u[:, :, None] * u[:, None, :]
+        else:
+            F_gap[:, 3:6, 3:6] = a_gap * eye3
         F = torch.where(unseen[:, None, None], F_gap, F)  # (B,7,7)
     Q = torch.zeros(DIM, DIM, dtype=b.x.dtype)
     q = cfg.accel_sigma**2

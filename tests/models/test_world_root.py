@@ -161,3 +161,15 @@ def test_an_unseen_person_s_velocity_fades_faster_than_a_seen_one_s():
     torch.testing.assert_close(out.x[1, 3:6], b.x[1, 3:6] * math.exp(-1 / cfg.gap_velocity_tau))
     torch.testing.assert_close(out.x[:, :3], b.x[:, :3] + b.x[:, 3:6])  # both moved by the old velocity
     torch.testing.assert_close(RF.predict(b, cfg).x, RF.predict(b, cfg, unseen=torch.tensor([False, False])).x)
+
+
+def test_in_a_gap_only_the_velocity_along_the_viewing_ray_fades_fast():
+    cfg = RF.RootFilterConfig()
+    assert cfg.gap_along_ray
+    b = RF.birth(torch.tensor([[0.0, 0.0, 5.0]]), torch.full((1, 3), 0.04), torch.eye(4)[None], cfg)
+    b.x[0, 3:6] = torch.tensor([0.03, 0.0, 0.02])  # across the ray (x) and along it (z, the camera at the origin)
+    out = RF.predict(b, cfg, unseen=torch.tensor([True]), eye_W=torch.zeros(1, 3))
+    torch.testing.assert_close(float(out.x[0, 3]), 0.03 * math.exp(-1 / cfg.velocity_tau))
+    torch.testing.assert_close(float(out.x[0, 5]), 0.02 * math.exp(-1 / cfg.gap_velocity_tau))
+    seen = RF.predict(b, cfg, unseen=torch.tensor([False]), eye_W=torch.zeros(1, 3))
+    torch.testing.assert_close(seen.x[0, 3:6], b.x[0, 3:6] * math.exp(-1 / cfg.velocity_tau))
