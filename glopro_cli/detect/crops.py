@@ -96,12 +96,29 @@ def _apply_h(H: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def box_focal(K: Intrinsics, bbox: np.ndarray, size: int = CROP_SIZE, scale: float = BOX_SCALE) -> float:
     """focal_V (pixels) at which the box (4,) grown by ``scale`` about its centre fills ``size``:
     the larger of the angles between the rays through opposite edge midpoints."""
-    c = 0.5 * (bbox[:2] + bbox[2:])
-    half = 0.5 * scale * (bbox[2:] - bbox[:2])
-    edges = np.array([[c[0] - half[0], c[1]], [c[0] + half[0], c[1]], [c[0], c[1] - half[1]], [c[0], c[1] + half[1]]])
-    rays = pixel_rays(torch.as_tensor(_undistort(K, edges)), K.K_torch(torch.float64)).numpy()
-    theta = max(np.arccos(np.clip(rays[0] @ rays[1], -1, 1)), np.arccos(np.clip(rays[2] @ rays[3], -1, 1)))
-    return float(size / (2.0 * np.tan(max(theta, 1e-6) / 2.0)))
+    return float(box_focals(K, np.asarray(bbox, np.float64)[None], size, scale)[0])
+
+
+def box_focals(K: Intrinsics, bboxes: np.ndarray, size: int = CROP_SIZE, scale: float = BOX_SCALE) -> np.ndarray:
+    """:func:`box_focal` of boxes (B, 4) -> (B,), in one batch."""
+    c = 0.5 * (bboxes[:, :2] + bboxes[:, 2:])
+    half = 0.5 * scale * (bboxes[:, 2:] - bboxes[:, :2])
+    zero = np.zeros_like(half[:, 0])
+    steps = np.stack(
+        [
+            np.stack([-half[:, 0], zero], -1),
+            np.stack([half[:, 0], zero], -1),
+            np.stack([zero, -half[:, 1]], -1),
+            np.stack([zero, half[:, 1]], -1),
+        ],
+        1,
+    )  # (B, 4, 2): left, right, top, bottom edge midpoints
+    edges = (c[:, None] + steps).reshape(-1, 2)
+    rays = pixel_rays(torch.as_tensor(_undistort(K, edges)), K.K_torch(torch.float64)).numpy().reshape(-1, 4, 3)
+    across = np.arccos(np.clip((rays[:, 0] * rays[:, 1]).sum(-1), -1, 1))
+    down = np.arccos(np.clip((rays[:, 2] * rays[:, 3]).sum(-1), -1, 1))
+    theta = np.maximum(np.maximum(across, down), 1e-6)
+    return size / (2.0 * np.tan(theta / 2.0))
 
 
 def crop_geometry(
@@ -121,7 +138,7 @@ def crop_geometry(
     Kt = K.K_torch(torch.float64)
     centres = _undistort(K, 0.5 * (bboxes[:, :2] + bboxes[:, 2:]))
     R_VC = virtual_camera_rotation(torch.as_tensor(centres), Kt)
-    focal = np.array([box_focal(K, b, size, scale) for b in bboxes])
+    focal = box_focals(K, bboxes, size, scale)
     K_V = torch.stack([virtual_intrinsics(f, size, dtype=torch.float64) for f in focal])
     H = crop_homography(R_VC, Kt, K_V).numpy()
     kps_V = np.empty((B, J, 3))

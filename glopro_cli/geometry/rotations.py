@@ -20,8 +20,6 @@ it). Not importing roma here also spares every command roma's import of ``torch.
 
 from __future__ import annotations
 
-import functools
-
 import torch
 
 _X, _Y, _Z, _W = range(4)
@@ -32,11 +30,17 @@ def _constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, 
     4 q qᵀ (its part linear in R) and (16,) its constant part. Made once per dtype and device,
     outside inference mode (the first call may come from the tracker, and training would then
     refuse inference tensors in its graph)."""
-    with torch.inference_mode(False):
-        return _make_constants(dtype, device)
+    key = (dtype, device)
+    found = _CONSTANTS.get(key)
+    if found is None:  # the context manager costs more than the lookup: only on the first call
+        with torch.inference_mode(False):
+            found = _CONSTANTS[key] = _make_constants(dtype, device)
+    return found
 
 
-@functools.cache
+_CONSTANTS: dict = {}
+
+
 def _make_constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     to_R = torch.zeros(16, 9, dtype=torch.float64)
 

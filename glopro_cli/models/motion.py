@@ -82,14 +82,20 @@ class MotionModel(nn.Module):
         # Eq. 8-9: the body frame of the last posterior, and every past state relative to it
         T_WH_last = T_hist[:, -1] @ root_transform(history[-1].mean)
         T_HW = se3.inverse(T_WH_last)
-        rel = [g.transformed(T_HW @ T_hist[:, j]) for j, g in enumerate(history)]
-        rel = [rel[0]] * (M - len(rel)) + rel  # short histories: repeat the oldest
-        seq = torch.stack([self._features(g) for g in rel], 1)
-        _, h = self.gru(seq)
+        # all past states moved and featurised in one batch (history-major rows), not one by one
+        B, n = T_hist.shape[0], len(history)
+        T_rel = (T_HW[:, None] @ T_hist[:, :n]).transpose(0, 1).reshape(n * B, 4, 4)
+        moved = BodyGaussian.cat(history).transformed(T_rel)
+        feats = self._features(moved).reshape(n, B, -1).transpose(0, 1)  # (B, n, F)
+        if n < M:  # short histories: repeat the oldest
+            feats = torch.cat([feats[:, :1].expand(B, M - n, feats.shape[-1]), feats], 1)
+        rel = [moved.map(lambda a, j=j: a[j * B : (j + 1) * B]) for j in range(max(0, n - 2), n)]
+        rel = [rel[0]] * (2 - len(rel)) + rel  # the last two (the one before the last: itself if alone)
+        _, h = self.gru(feats)
         h = h[-1]
 
         # constant-velocity guess in H_{k−1}: T_{H_{k−1} H_k} ≈ T_{H_{k−2} H_{k−1}} = T_{H_{k−1} H_{k−2}}⁻¹
-        prev = rel[-2].mean if len(history) >= 2 else rel[-1].mean
+        prev = rel[-2].mean
         q_prev_inv = quat_conj(prev.q_CH)
         r_guess = -(quat_to_rotmat(q_prev_inv) @ prev.r_CH[..., None])[..., 0]
         last = rel[-1].mean

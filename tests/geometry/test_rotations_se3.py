@@ -101,7 +101,7 @@ def test_conversions_first_used_in_inference_mode_still_train():
     a training step afterwards must still get a gradient through them."""
     from glopro_cli.geometry import rotations
 
-    rotations._make_constants.cache_clear()
+    rotations._CONSTANTS.clear()
     with torch.inference_mode():
         quat_to_rotmat(torch.tensor([[0.0, 0.0, 0.0, 1.0]], dtype=torch.float64))
     q = torch.tensor([[0.0, 0.0, 0.1, 1.0]], dtype=torch.float64, requires_grad=True)

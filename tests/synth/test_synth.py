@@ -182,7 +182,8 @@ def test_demo_ground_truth_is_what_its_documented_command_makes(open_model):
         frames=300, persons=2, camera="follow", resolution=(640, 480), seed=7, split="test", images=False, prefix="demo"
     )
     plan = plan_sequence(open_model, cfg, 0)
-    assert np.array_equal(plan.seq.poses, committed.poses)
+    # the rotation vectors to the last bit depend on the conversion's arithmetic (1 ulp)
+    np.testing.assert_allclose(plan.seq.poses, committed.poses, rtol=0, atol=1e-12)
     assert np.array_equal(plan.seq.cam_poses, committed.cam_poses)
     assert np.array_equal(plan.seq.poses2d, committed.poses2d)
     assert (
