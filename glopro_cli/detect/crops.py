@@ -93,14 +93,9 @@ def _apply_h(H: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return out, J
 
 
-def box_focal(K: Intrinsics, bbox: np.ndarray, size: int = CROP_SIZE, scale: float = BOX_SCALE) -> float:
-    """focal_V (pixels) at which the box (4,) grown by ``scale`` about its centre fills ``size``:
-    the larger of the angles between the rays through opposite edge midpoints."""
-    return float(box_focals(K, np.asarray(bbox, np.float64)[None], size, scale)[0])
-
-
 def box_focals(K: Intrinsics, bboxes: np.ndarray, size: int = CROP_SIZE, scale: float = BOX_SCALE) -> np.ndarray:
-    """:func:`box_focal` of boxes (B, 4) -> (B,), in one batch."""
+    """focal_V (pixels) (B,) at which each box (B, 4) grown by ``scale`` about its centre fills
+    ``size``: the larger of the angles between the rays through opposite edge midpoints."""
     c = 0.5 * (bboxes[:, :2] + bboxes[:, 2:])
     half = 0.5 * scale * (bboxes[:, 2:] - bboxes[:, :2])
     zero = np.zeros_like(half[:, 0])

@@ -282,7 +282,7 @@ CROWD = {"persons": 7, "resolution": (768, 576), "frames": 90, "seed": 4242}
 
 def _bench_crowd(weights: Path, body) -> dict:
     """The floor and `glopro track` on a rendered crowded clip (``CROWD``), made in a temporary
-    folder with `glopro synth`'s renderer; also how many people the tracker kept per frame."""
+    folder with `glopro synth`'s renderer."""
     from ..synth.scene import SynthConfig, make_sequence
 
     cfg = SynthConfig(

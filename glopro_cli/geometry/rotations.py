@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import torch
 
-_X, _Y, _Z, _W = range(4)
-
 
 def _constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """(16,9) outer(q, q) -> R; (16,4) outer(p, q) -> p ⊗ q; (9,16) R -> Markley's 4×4 matrix
@@ -48,7 +46,7 @@ def _make_constants(dtype: torch.dtype, device: torch.device) -> tuple[torch.Ten
         for coef, i, j in terms:
             to_R[4 * i + j, 3 * r + c] += coef
 
-    x, y, z, w = _X, _Y, _Z, _W
+    x, y, z, w = range(4)  # the quaternion's components
     quad(0, 0, (1, w, w), (1, x, x), (-1, y, y), (-1, z, z))
     quad(1, 1, (1, w, w), (-1, x, x), (1, y, y), (-1, z, z))
     quad(2, 2, (1, w, w), (-1, x, x), (-1, y, y), (1, z, z))

@@ -89,16 +89,15 @@ class MotionModel(nn.Module):
         feats = self._features(moved).reshape(n, B, -1).transpose(0, 1)  # (B, n, F)
         if n < M:  # short histories: repeat the oldest
             feats = torch.cat([feats[:, :1].expand(B, M - n, feats.shape[-1]), feats], 1)
-        rel = [moved.map(lambda a, j=j: a[j * B : (j + 1) * B]) for j in range(max(0, n - 2), n)]
-        rel = [rel[0]] * (2 - len(rel)) + rel  # the last two (the one before the last: itself if alone)
+        last_g = moved.map(lambda a: a[(n - 1) * B :])
+        prev = moved.mean.map(lambda a: a[max(n - 2, 0) * B :][:B])  # the one before the last (itself if alone)
         _, h = self.gru(feats)
         h = h[-1]
 
         # constant-velocity guess in H_{k−1}: T_{H_{k−1} H_k} ≈ T_{H_{k−2} H_{k−1}} = T_{H_{k−1} H_{k−2}}⁻¹
-        prev = rel[-2].mean
         q_prev_inv = quat_conj(prev.q_CH)
         r_guess = -(quat_to_rotmat(q_prev_inv) @ prev.r_CH[..., None])[..., 0]
-        last = rel[-1].mean
+        last = last_g.mean
         # the mean change has the error state's layout: β, θ, r, q
         d = split_err(self.mean_head(h))
         mean_H = BodyState(
@@ -108,9 +107,9 @@ class MotionModel(nn.Module):
             q_CH=quat_boxplus(q_prev_inv, d["q_CH"]),
         ).normalized()
         if self.cfg.deterministic:
-            logvar = torch.zeros_like(rel[-1].logvar)
+            logvar = torch.zeros_like(last_g.logvar)
         else:
-            logvar = bounded_logvar(self.var_head(torch.cat([h, rel[-1].logvar.clamp_min(_MIN_INPUT_LOGVAR)], -1)))
+            logvar = bounded_logvar(self.var_head(torch.cat([h, last_g.logvar.clamp_min(_MIN_INPUT_LOGVAR)], -1)))
         g_H = BodyGaussian(mean_H, logvar)
         # back into C_k: T_{C_k H_{k−1}} = T_{W C_k}⁻¹ T_{W H_{k−1}}
         g = g_H.transformed(se3.inverse(T_WC_k) @ T_WH_last)
