@@ -173,3 +173,43 @@ def test_in_a_gap_only_the_velocity_along_the_viewing_ray_fades_fast():
     torch.testing.assert_close(float(out.x[0, 5]), 0.02 * math.exp(-1 / cfg.gap_velocity_tau))
     seen = RF.predict(b, cfg, unseen=torch.tensor([False]), eye_W=torch.zeros(1, 3))
     torch.testing.assert_close(seen.x[0, 3:6], b.x[0, 3:6] * math.exp(-1 / cfg.velocity_tau))
+
+
+def _run_twin(open_model, evidence: str, plane, frames: int = 40):
+    """A person standing 5 m ahead of a static camera, its image priors' depth noisy (σ 0.3 m),
+    through the filter with ``plane`` as the ground. The state, the last evidence, the image
+    priors' roots (frames,3) and the true root."""
+    from glopro_cli.body.state import BodyState
+    from glopro_cli.models.filter import WorldContext
+
+    torch.manual_seed(0)
+    model = GloPro().eval()
+    world = WorldContext(open_model, depth_bias=True, ground=plane, ground_evidence=evidence)
+    state = FilterState.empty(1, model.cfg.motion.history)
+    p_true = torch.tensor([0.0, 0.9, 5.0])  # camera = W, y down
+    noise = torch.randn(frames, generator=torch.Generator().manual_seed(1)) * 0.3
+    T = torch.eye(4)[None]
+    for k in range(frames):
+        mean = BodyState.neutral(1, depth=5.0)
+        mean.r_CH[:] = p_true + torch.tensor([0.0, 0.0, float(noise[k])])
+        logvar = torch.full((1, 85), math.log(0.05**2))
+        logvar[0, -6:-3] = torch.log(torch.tensor([0.02**2, 0.02**2, 0.3**2]))
+        with torch.no_grad():
+            _, _, state = step(model, state, BodyGaussian(mean, logvar), torch.tensor([True]), T, FilterConfig(), world=world)
+    return state, world.evidence, p_true + torch.stack([torch.zeros(frames), torch.zeros(frames), noise], 1), p_true
+
+
+def test_the_ground_s_evidence_comes_from_a_twin_filter_that_never_sees_the_ground(open_model):
+    wrong = parse_plane("0,-1,0,1.4")  # the floor at y = 1.4, 40 cm above the truth's (y = 1.8)
+    free, ev_free, images, p_true = _run_twin(open_model, "free", wrong)
+    free_no_plane, _, _, _ = _run_twin(open_model, "free", None)
+    image, ev_image, _, _ = _run_twin(open_model, "image", wrong)
+    # the twin is the same with or without the plane: the estimate cannot confirm itself
+    torch.testing.assert_close(free.root_free.x, free_no_plane.root_free.x)
+    assert (free.root.x[0, :3] - free_no_plane.root.x[0, :3]).norm() > 0.2  # the belief follows the plane
+    assert image.root_free is None  # "image": no twin
+    # the evidence is the twin's root moved to the feet (the same offset as the image prior's)
+    twin_p = free.root_free.x[0, :3].double().numpy()
+    np.testing.assert_allclose(ev_free[2][0] - twin_p, ev_image[2][0] - images[-1].double().numpy(), atol=1e-5)
+    # filtered over the track, the twin's root is nearer the truth than one frame's image
+    assert float((free.root_free.x[0, :3] - p_true).norm()) < 0.6 * float((images - p_true).norm(dim=1).mean())
