@@ -73,8 +73,6 @@ class FilterState:
     has_history: torch.Tensor
     misses: torch.Tensor
     root: RootBelief | None = None  # the world root filter's beliefs (B), with a WorldContext
-    # the same filter without the ground (B): its feet are the ground estimate's evidence
-    root_free: RootBelief | None = None
 
     @staticmethod
     def empty(batch: int, M: int) -> FilterState:
@@ -88,7 +86,6 @@ class FilterState:
             has_history=torch.zeros(batch, dtype=torch.bool),
             misses=torch.zeros(batch, dtype=torch.long),
             root=RootBelief.empty(batch),
-            root_free=RootBelief.empty(batch),
         )
 
     @property
@@ -98,9 +95,8 @@ class FilterState:
     def rows(self, idx) -> FilterState:
         """The persons ``idx`` (an index list, slice or mask)."""
         root = None if self.root is None else self.root.rows(idx)
-        free = None if self.root_free is None else self.root_free.rows(idx)
         return FilterState(
-            [g.map(lambda a: a[idx]) for g in self.history], self.T_hist[idx], self.has_history[idx], self.misses[idx], root, free
+            [g.map(lambda a: a[idx]) for g in self.history], self.T_hist[idx], self.has_history[idx], self.misses[idx], root
         )
 
     @staticmethod
@@ -112,7 +108,6 @@ class FilterState:
             torch.cat([s.has_history for s in states]),
             torch.cat([s.misses for s in states]),
             None if any(s.root is None for s in states) else RootBelief.cat([s.root for s in states]),
-            None if any(s.root_free is None for s in states) else RootBelief.cat([s.root_free for s in states]),
         )
 
     def state_dict(self) -> dict:
@@ -123,14 +118,12 @@ class FilterState:
             "has_history": self.has_history,
             "misses": self.misses,
             **({} if self.root is None else {"root_x": self.root.x, "root_P": self.root.P}),
-            **({} if self.root_free is None else {"free_x": self.root_free.x, "free_P": self.root_free.P}),
         }
 
     @staticmethod
     def from_state_dict(d: dict) -> FilterState:
         root = RootBelief(d["root_x"], d["root_P"]) if "root_x" in d else None
-        free = RootBelief(d["free_x"], d["free_P"]) if "free_x" in d else None
-        return FilterState([_gaussian_from(h) for h in d["history"]], d["T_hist"], d["has_history"], d["misses"], root, free)
+        return FilterState([_gaussian_from(h) for h in d["history"]], d["T_hist"], d["has_history"], d["misses"], root)
 
 
 def _gaussian_dict(g: BodyGaussian) -> dict:
@@ -176,11 +169,6 @@ class WorldContext:
     # plane); without one, s and the depth along the ray cannot be told apart and s only drifts
     # (validation: −1.1 m along the ray on a person, test G-MPJPE 1198 mm against 569 before)
     depth_bias: bool = False
-    # where the ground estimate's foot points come from: "image" (each observed frame's image
-    # prior's root) or "free" (a twin of the world root filter without the ground and without
-    # the depth bias: the image's roots filtered over the track; its beliefs are the state's
-    # ``root_free``)
-    ground_evidence: str = "image"
     root_cov: torch.Tensor | None = None
     evidence: tuple | None = None
 
@@ -225,9 +213,9 @@ def step(
     valid = observed | predicting
     if cfg.accumulate_shape and has.any() and not model.cfg.motion.deterministic:  # no-cov: no variances to weigh by
         post = _accumulate_shape(post, state.history[-1], xi_I, observed & has, predicting)
-    root, free = state.root, state.root_free
+    root = state.root
     if world is not None and cfg.root.enabled and not model.cfg.motion.deterministic:
-        post, root, free = _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg, world)
+        post, root = _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg, world)
     # the new memory: push the posterior (Eq. 9: past states move into H_{k-1} at the next
     # prior); a restart fills the whole padded history with it
     restart = observed & (~has | (state.misses >= cfg.reacquire_gap))
@@ -247,7 +235,6 @@ def step(
         has_history=valid,
         misses=torch.where(observed, torch.zeros_like(state.misses), state.misses + 1),
         root=root,
-        root_free=free,
     )
     return post, valid, new
 
@@ -271,10 +258,20 @@ def _accumulate_shape(post, prev: BodyGaussian, xi_I, fuse: torch.Tensor, hold: 
     return BodyGaussian(BodyState(betas, m.theta, m.r_CH, m.q_CH), logvar)
 
 
-def _root_update(prev: RootBelief, rc, state, xi_I, xi_M, observed, T, use_world: bool) -> RootBelief:
-    """The world root beliefs predicted to this frame and updated with the motion model's
-    displacement and, where observed, the image prior's root (a new person starts from it)."""
+def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: FilterConfig, world: WorldContext):
+    """The root position of the posteriors from the world root filter: predict every belief,
+    update it with the motion model's displacement and, where observed, the image prior's root
+    (a new person starts from it), then with the ground for every row with an estimate."""
+    from ..body.joints import FOOT_IDS
+    from ..body.lbs import joints45, pose_chain
+    from ..geometry.rotations import quat_to_rotmat
+
+    rc = cfg.root if world.depth_bias else dataclasses.replace(cfg.root, white_fraction=1.0, bias_drift=0.0)
+    B = state.batch
+    use_world = model.cfg.motion.use_world
+    T = T_k if use_world else torch.eye(4, dtype=T_k.dtype).expand(B, 4, 4)
     has = state.has_history
+    prev = state.root if state.root is not None else RootBelief.empty(B)
     b = RF.predict(prev, rc, ~observed & has, T[:, :3, 3])
     if xi_M is not None and rc.motion_velocity_sigma > 0:
         # the motion model's displacement from the last posterior's root, in W
@@ -289,31 +286,6 @@ def _root_update(prev: RootBelief, rc, state, xi_I, xi_M, observed, T, use_world
         # no gate: the association already decided that the detection is this person's
         upd, _ = RF.image_measurement(b, rI, vI, T, observed & has, rc, float("inf"))
         b = RootBelief.where(observed & ~has, RF.birth(rI, vI, T, rc), upd)
-    return b
-
-
-def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: FilterConfig, world: WorldContext):
-    """The root position of the posteriors from the world root filter: predict every belief,
-    update it with the motion model's displacement and, where observed, the image prior's root
-    (a new person starts from it), then with the ground for every row with an estimate."""
-    from ..body.joints import FOOT_IDS
-    from ..body.lbs import joints45, pose_chain
-    from ..geometry.rotations import quat_to_rotmat
-
-    rc = cfg.root if world.depth_bias else dataclasses.replace(cfg.root, white_fraction=1.0, bias_drift=0.0)
-    B = state.batch
-    use_world = model.cfg.motion.use_world
-    T = T_k if use_world else torch.eye(4, dtype=T_k.dtype).expand(B, 4, 4)
-    prev = state.root if state.root is not None else RootBelief.empty(B)
-    b = _root_update(prev, rc, state, xi_I, xi_M, observed, T, use_world)
-    # with an estimated ground, the same filter without the ground and without the depth bias
-    # runs beside it: the image's roots filtered over the track (no plane in them, so the
-    # estimate cannot confirm itself), whose feet are the ground's evidence
-    b_free = prev_free = None
-    if world.ground_evidence == "free" and use_world:
-        prev_free = state.root_free if state.root_free is not None else RootBelief.empty(B)
-        free_cfg = dataclasses.replace(rc, white_fraction=1.0, bias_drift=0.0)
-        b_free = _root_update(prev_free, free_cfg, state, xi_I, xi_M, observed, T, use_world)
     # the feet: offsets from the pelvis in W, from the posterior's posture and orientation
     m = post.mean
     j = joints45(world.body, pose_chain(world.body, m))
@@ -325,10 +297,10 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
     low = off_W[torch.arange(B), (off_W * normal[:, None]).sum(-1).argmin(1)]  # the lowest sole point
     world.evidence = None
     if use_world and xi_I is not None:
-        # the ground's evidence is the image's alone, or the ground-free twin's (the belief
-        # already leans on the ground: fed back, the estimate would only confirm itself)
+        # the ground's evidence is the image's alone (the belief already leans on the ground:
+        # fed back, the estimate would only confirm itself)
         rows = torch.nonzero(observed).flatten()
-        img_W = b_free.x[:, :3].to(R.dtype) if b_free is not None else (R @ xi_I.mean.r_CH[..., None])[..., 0] + T[:, :3, 3]
+        img_W = (R @ xi_I.mean.r_CH[..., None])[..., 0] + T[:, :3, 3]
         # the true sole lies ``sole_clearance`` below the posture's (along the body's up axis)
         feet = img_W[rows] + low[rows] - rc.sole_clearance * up_W[rows]
         world.evidence = (rows, up_W[rows].double().numpy(), feet.double().numpy())
@@ -340,5 +312,4 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
     S = ErrSlices.r_CH
     logvar[:, S] = torch.where(valid[:, None], torch.log(torch.diagonal(cov_C, dim1=1, dim2=2).clamp_min(1e-12)), logvar[:, S])
     r = torch.where(valid[:, None], r_C.to(m.r_CH.dtype), m.r_CH)
-    free = None if b_free is None else RootBelief.where(valid, b_free, prev_free)
-    return BodyGaussian(BodyState(m.betas, m.theta, r, m.q_CH), logvar), RootBelief.where(valid, b, prev), free
+    return BodyGaussian(BodyState(m.betas, m.theta, r, m.q_CH), logvar), RootBelief.where(valid, b, prev)

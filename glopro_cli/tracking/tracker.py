@@ -97,11 +97,6 @@ class TrackerConfig:
     # the ground plane for the world root filter: "auto" (estimated from the tracked people's
     # feet, models.ground), "off", or a models.ground.Plane in the trajectory's world frame
     ground: object = DEFAULT_GROUND
-    # the estimated ground's foot points (models.filter.WorldContext.ground_evidence). Validation
-    # (val_000-007 + val_008-015, auto ground, G-MPJPE): "image" 374.1 + 355.8 = 729.9 mm,
-    # "free" 361.8 + 354.6 = 716.4. The twin does not triangulate: a person walking in a slow
-    # circle explains a circling camera's biased rays as well as a standing one does
-    ground_evidence: str = "free"
 
 
 @dataclass
@@ -153,8 +148,7 @@ class Tracker:
         self.origin = None if origin is None else np.asarray(origin, np.float64).copy()
         self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
         self.lost: list[LostTrack] = []  # ended confirmed tracks, remembered for re-identification
-        evidence = self.cfg.ground_evidence if self.cfg.ground == "auto" else "image"  # only an estimate needs it
-        self.world = WorldContext(body, depth_bias=self.cfg.ground != "off", ground_evidence=evidence)
+        self.world = WorldContext(body, depth_bias=self.cfg.ground != "off")
         self.ground_estimator = GroundEstimator() if self.cfg.ground == "auto" else None
 
     # -- helpers ---------------------------------------------------------------------------------
