@@ -598,7 +598,7 @@ def export_rrd_cmd(
     video: Path | None = typer.Option(None, "--video", help="The tracked video: its frames are shown in the camera frustum."),
     body_model: Path | None = typer.Option(None, "--body-model", help="Body model (default: the open model)."),
     vmax: float | None = typer.Option(
-        None, "--vmax", help="Top of the mesh colour scale in metres (default: 0.10, as glopro render)."
+        None, "--vmax", help="Top of the mesh colour scale in metres (default: the 99th percentile of every row's vertex std)."
     ),
     overwrite: bool = OverwriteOpt,
 ):
@@ -614,7 +614,11 @@ def render_cmd(
     tracks_file: Path = typer.Argument(..., help="Tracks file (HDF5)."),
     video: Path = typer.Argument(..., help="The video the tracks came from."),
     out: Path = typer.Option(Path("overlay.mp4"), "--out", "-o", help="Output video."),
-    vmax: float = typer.Option(0.1, "--vmax", help="Top of the uncertainty colour scale (m)."),
+    vmax: float | None = typer.Option(
+        None,
+        "--vmax",
+        help="Top of the uncertainty colour scale in metres (default: the 99th percentile of every row's vertex std).",
+    ),
     body_model: Path | None = typer.Option(None, "--body-model"),
     overwrite: bool = OverwriteOpt,
 ):

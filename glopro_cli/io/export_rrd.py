@@ -31,12 +31,11 @@ from ..body.propagation import propagate_vertices
 from ..errors import GloProError
 from ..geometry.rotations import quat_to_rotmat, rotmat_to_quat
 from .atomic import atomic_path
-from .exports import colors_for, vertex_std
+from .exports import colors_for, std_scale, vertex_std
 from .tracks_codec import TrackRows, decode_file
 
 TIMELINE = "timestamp"
 PREDICTED_RGB = (150, 150, 150)
-VMAX = 0.10  # m, the top of the mesh colour scale: the same as glopro render's overlay
 
 
 def blueprint(eye: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None):
@@ -183,7 +182,7 @@ def log_recording(rec: rr.RecordingStream, data: dict, body: BodyModel, video: P
             rec.log("world/camera/image", rr.EncodedImage(contents=jpg, media_type="image/jpeg"))
 
     meshes = {tid: list(_world_meshes(body, tr)) for tid, tr in tracks.items()}
-    scale = vmax if vmax else VMAX
+    scale = vmax if vmax else std_scale([m[2] for ms in meshes.values() for m in ms])
     rec.log("about", rr.TextDocument(rec_text(scale), media_type="text/markdown"), static=True)
     for tid, tr in tracks.items():
         base = f"world/tracks/{tid}"

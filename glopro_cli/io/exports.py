@@ -27,6 +27,31 @@ def vertex_std(cov: torch.Tensor) -> torch.Tensor:
     return (torch.diagonal(cov, dim1=-2, dim2=-1).sum(-1) / 3).clamp_min(0).sqrt()
 
 
+def std_scale(stds: list[np.ndarray], q: float = 99.0) -> float:
+    """The top of one colour scale for a whole export: the ``q``-th percentile of the vertex
+    stds (m) of all its meshes (0.1 m when there are none, or all are 0)."""
+    stds = [np.asarray(x, np.float64).ravel() for x in stds if np.size(x)]
+    top = float(np.percentile(np.concatenate(stds), q)) if stds else 0.0
+    return top if np.isfinite(top) and top > 0 else 0.1
+
+
+def track_std_scale(tracks: dict, body, q: float = 99.0, every: int = 5) -> float:
+    """:func:`std_scale` over every row of decoded ``tracks`` (id -> TrackRows), each mesh's
+    vertices subsampled by ``every`` (a percentile over 1,378 of the 6,890 vertices of every
+    row, without holding them all)."""
+
+    parts = []
+    for tr in tracks.values():
+        for chunk in np.array_split(np.arange(len(tr)), max(1, len(tr) // 32)):
+            if not len(chunk):
+                continue
+            rows = tr.select(chunk)
+            with torch.inference_mode():
+                _, cov = propagate_vertices(body, rows.state.map(lambda a: a.float()), rows.var.float())
+            parts.append(vertex_std(cov)[:, ::every].numpy())
+    return std_scale(parts, q)
+
+
 def colors_for(std: np.ndarray, vmax: float) -> np.ndarray:
     """RGB uint8 (N,3) of standard deviations through the colormap, 0 .. vmax."""
     x = np.clip(std / max(vmax, 1e-9), 0, 1)
@@ -102,7 +127,7 @@ def export_ply(
     if not results:
         raise GloProError("nothing to export: no track has rows in the chosen frames")
     out_dir.mkdir(parents=True, exist_ok=True)  # only now that there is something to write
-    scale = vmax if vmax else float(np.percentile(np.concatenate([r[4] for r in results]), 99))
+    scale = vmax if vmax else std_scale([r[4] for r in results])
     for tid, k, observed, v, std in results:
         write_ply(
             out_dir / f"track{tid:03d}_frame{k:06d}.ply",

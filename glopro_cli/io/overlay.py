@@ -17,7 +17,7 @@ from ..errors import GloProError
 from ..geometry.camera import Intrinsics
 from . import video as video_io
 from .atomic import atomic_path
-from .exports import colors_for, legend_image, vertex_std
+from .exports import colors_for, legend_image, track_std_scale, vertex_std
 from .outputs import verify_video
 from .raster import Mesh, paint_meshes
 from .tracks_codec import TrackRows, decode_file
@@ -28,14 +28,14 @@ def render_overlay(
     body: BodyModel,
     video: Path,
     out: Path,
-    vmax: float = 0.1,
+    vmax: float | None = None,
     alpha: float = 0.7,
     progress: Callable[[int, int], None] | None = None,
 ) -> int:
     """Write ``out`` (H.264 MP4, which browsers play; frames at the source's presentation
     times): each frame with the meshes of the tracks seen at that frame (camera
     frame), faces coloured by the mean vertex std (turbo, 0 .. vmax m, one scale for the whole
-    video), ids at the head (``#3 predicted`` on unobserved, motion-only frames: their colours stay
+    video; default: the 99th percentile of every row's vertex std, as `glopro export ply`), ids at the head (``#3 predicted`` on unobserved, motion-only frames: their colours stay
     on the scale), and in the top-right corner the legend saying what the colour is (1-σ vertex
     position std, cm). Returns the number of frames written."""
     info = video_io.probe(video)
@@ -46,11 +46,14 @@ def render_overlay(
     K = Intrinsics(kd["fx"], kd["fy"], kd["cx"], kd["cy"], kd["width"], kd["height"])
     if (K.width, K.height) != (info.width, info.height):
         raise GloProError(f"the tracks are for a {K.width}x{K.height} video, this one is {info.width}x{info.height}", video)
+    tracks = decode_file(data)
     by_frame: dict[int, list[tuple[int, TrackRows, int]]] = {}
-    for tid, tr in decode_file(data).items():
+    for tid, tr in tracks.items():
         for r, k in enumerate(tr.frame_index):
             by_frame.setdefault(int(k), []).append((tid, tr, r))
     fps = float(data["attrs"].get("fps", info.fps or 30.0))
+    if not vmax:
+        vmax = track_std_scale(tracks, body)
     legend = _frame_legend(vmax, info.height)
     n = 0
     eye = np.eye(4)

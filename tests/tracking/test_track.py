@@ -189,3 +189,25 @@ def test_exports_write_coloured_ply_meshes_and_smplx_npz(tracks_file, tmp_path):
     assert r.returncode == 0, r.stderr
     z = np.load(tmp_path / "p.npz")
     assert z["track000_world_body_pose"].shape[1] == 69 and z["track000_camera_global_orient"].shape[1] == 3
+
+
+def test_the_default_colour_scale_is_the_99th_percentile_of_the_file_s_vertex_stds(tracks_file, open_model):
+    """render, export rrd and export ply share one rule: a fixed 10 cm top left a calibrated
+    file's meshes (root σ of decimetres) one saturated red."""
+    import torch
+
+    from glopro_cli.body.propagation import propagate_vertices
+    from glopro_cli.io.exports import std_scale, track_std_scale, vertex_std
+    from glopro_cli.io.tracks_codec import decode_file
+
+    tracks = decode_file(read_tracks(tracks_file))
+    stds = []
+    for tr in tracks.values():
+        with torch.inference_mode():
+            _, cov = propagate_vertices(open_model, tr.state.map(lambda a: a.float()), tr.var.float())
+        stds.append(vertex_std(cov).numpy())
+    every = np.concatenate([s.ravel() for s in stds])
+    exact = float(np.percentile(every, 99))
+    assert abs(track_std_scale(tracks, open_model) - exact) < 0.02 * exact  # a vertex subsample
+    assert np.mean(every <= exact) > 0.98  # most faces below the top: the colours tell frames apart
+    assert std_scale([]) == 0.1 and std_scale([np.zeros(5)]) == 0.1  # nothing to scale: 10 cm
