@@ -87,7 +87,7 @@ def test_full_root_covariance_is_scaled_with_its_diagonal():
     cal.offset[0][b["r_x"]], cal.offset[0][b["r_z"]] = math.log(4.0), math.log(9.0)
     cov = np.array([[0.04, 0.0, 0.03], [0.0, 0.01, 0.0], [0.03, 0.0, 0.09]])
     logvar = torch.full((1, ERR_DIM), -4.0)
-    logvar[0, ErrSlices.r_CH] = torch.log(torch.as_tensor(np.diag(cov), dtype=torch.float32))
+    logvar[0, ErrSlices.r_CH] = torch.log(torch.as_tensor(np.diag(cov).copy(), dtype=torch.float32))
     g = BodyGaussian(BodyState.neutral(1, depth=3.0), logvar)
     out, cov2 = cal.apply_frame(g, torch.tensor([0]), cov)
     np.testing.assert_allclose(np.diag(cov2), out.var[0, ErrSlices.r_CH].numpy(), rtol=1e-5)
