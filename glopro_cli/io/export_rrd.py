@@ -27,11 +27,10 @@ import rerun as rr
 import torch
 
 from ..body.model import BodyModel
-from ..body.propagation import propagate_vertices
 from ..errors import GloProError
 from ..geometry.rotations import quat_to_rotmat, rotmat_to_quat
 from .atomic import atomic_path
-from .exports import colors_for, std_scale, vertex_std
+from .exports import colors_for, propagated_chunks, std_scale, vertex_std
 from .tracks_codec import TrackRows, decode_file
 
 TIMELINE = "timestamp"
@@ -126,16 +125,15 @@ def _video_frames(video: Path, n: int, size: tuple[int, int]):
 
 def _world_meshes(body: BodyModel, tr: TrackRows):
     """(row, vertices (V,3) in W, std (V,)) for the rows of a track with a camera pose."""
-    for chunk in np.array_split(np.arange(len(tr)), max(1, len(tr) // 32)):
-        rows = tr.select(chunk)
-        with torch.inference_mode():
-            v, cov = propagate_vertices(body, rows.state.map(lambda a: a.float()), rows.var.float())
+    first = 0
+    for rows, v, cov in propagated_chunks(body, tr):
         T = torch.as_tensor(rows.T_WC, dtype=torch.float64)
         std = vertex_std(cov).numpy()
         vw = (v.double() @ T[:, :3, :3].transpose(1, 2) + T[:, None, :3, 3]).numpy()
-        for j, r in enumerate(chunk):
+        for j in range(len(rows)):
             if np.isfinite(vw[j]).all():
-                yield int(r), vw[j].astype(np.float32), std[j]
+                yield first + j, vw[j].astype(np.float32), std[j]
+        first += len(rows)
 
 
 def log_recording(rec: rr.RecordingStream, data: dict, body: BodyModel, video: Path | None, vmax: float | None) -> int:

@@ -35,19 +35,26 @@ def std_scale(stds: list[np.ndarray], q: float = 99.0) -> float:
     return top if np.isfinite(top) and top > 0 else 0.1
 
 
-def track_std_scale(tracks: dict, body, q: float = 99.0, every: int = 5) -> float:
-    """:func:`std_scale` over every row of decoded ``tracks`` (id -> TrackRows), each mesh's
-    vertices subsampled by ``every`` (a percentile over 1,378 of the 6,890 vertices of every
-    row, without holding them all)."""
+def propagated_chunks(body: BodyModel, tr, chunk: int = 32):
+    """(rows, vertices (n,V,3), covariances (n,V,3,3)) of a track's rows (TrackRows) in the camera
+    frame, ``chunk`` rows at a time (one batched propagation each, memory bounded)."""
+    for idx in np.array_split(np.arange(len(tr)), max(1, len(tr) // chunk)):
+        if len(idx):
+            rows = tr.select(idx)
+            with torch.inference_mode():
+                verts, cov = propagate_vertices(body, rows.state.map(lambda a: a.float()), rows.var.float())
+            yield rows, verts, cov
 
+
+def track_std_scale(tracks: dict, body: BodyModel, q: float = 99.0, max_rows: int = 256, every: int = 5) -> float:
+    """:func:`std_scale` of decoded ``tracks`` (id -> TrackRows) from at most ``max_rows`` rows
+    spread evenly over the file and every ``every``-th vertex: the scale of a video before its
+    frames are drawn, at a cost that does not grow with the file."""
+    total = sum(len(tr) for tr in tracks.values())
+    stride = max(1, -(-total // max_rows))
     parts = []
     for tr in tracks.values():
-        for chunk in np.array_split(np.arange(len(tr)), max(1, len(tr) // 32)):
-            if not len(chunk):
-                continue
-            rows = tr.select(chunk)
-            with torch.inference_mode():
-                _, cov = propagate_vertices(body, rows.state.map(lambda a: a.float()), rows.var.float())
+        for _, _, cov in propagated_chunks(body, tr.select(np.arange(0, len(tr), stride))):
             parts.append(vertex_std(cov)[:, ::every].numpy())
     return std_scale(parts, q)
 
@@ -110,10 +117,7 @@ def export_ply(
             jobs.append((tid, tr.select(np.nonzero(sel)[0])))
     results = []
     for tid, tr in jobs:
-        for chunk in np.array_split(np.arange(len(tr)), max(1, len(tr) // 32)):
-            rows = tr.select(chunk)
-            with torch.inference_mode():
-                verts, cov = propagate_vertices(body, rows.state.map(lambda a: a.float()), rows.var.float())
+        for rows, verts, cov in propagated_chunks(body, tr):
             if frame == "world":
                 T = torch.as_tensor(rows.T_WC, dtype=torch.float64)
                 if not torch.isfinite(T).all():

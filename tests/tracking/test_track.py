@@ -191,23 +191,33 @@ def test_exports_write_coloured_ply_meshes_and_smplx_npz(tracks_file, tmp_path):
     assert z["track000_world_body_pose"].shape[1] == 69 and z["track000_camera_global_orient"].shape[1] == 3
 
 
-def test_the_default_colour_scale_is_the_99th_percentile_of_the_file_s_vertex_stds(tracks_file, open_model):
+def test_the_default_colour_scale_is_the_99th_percentile_of_the_file_s_vertex_stds(
+    clip, tracks_file, open_model, tmp_path, monkeypatch
+):
     """render, export rrd and export ply share one rule: a fixed 10 cm top left a calibrated
     file's meshes (root σ of decimetres) one saturated red."""
     import torch
 
     from glopro_cli.body.propagation import propagate_vertices
+    from glopro_cli.io import overlay
     from glopro_cli.io.exports import std_scale, track_std_scale, vertex_std
     from glopro_cli.io.tracks_codec import decode_file
 
-    tracks = decode_file(read_tracks(tracks_file))
+    data = read_tracks(tracks_file)
+    tracks = decode_file(data)
     stds = []
     for tr in tracks.values():
         with torch.inference_mode():
             _, cov = propagate_vertices(open_model, tr.state.map(lambda a: a.float()), tr.var.float())
-        stds.append(vertex_std(cov).numpy())
-    every = np.concatenate([s.ravel() for s in stds])
-    exact = float(np.percentile(every, 99))
-    assert abs(track_std_scale(tracks, open_model) - exact) < 0.02 * exact  # a vertex subsample
-    assert np.mean(every <= exact) > 0.98  # most faces below the top: the colours tell frames apart
+        stds.append(vertex_std(cov).numpy().ravel())
+    exact = float(np.percentile(np.concatenate(stds), 99))
+    estimate = track_std_scale(tracks, open_model)  # rows and vertices subsampled
+    assert abs(estimate - exact) < 0.05 * exact
     assert std_scale([]) == 0.1 and std_scale([np.zeros(5)]) == 0.1  # nothing to scale: 10 cm
+    # render draws its legend (and its colours) on that scale unless --vmax is given
+    seen = []
+    legend = overlay._frame_legend
+    monkeypatch.setattr(overlay, "_frame_legend", lambda vmax, h: seen.append(vmax) or legend(vmax, h))
+    overlay.render_overlay(data, open_model, clip / "video.mp4", tmp_path / "a.mp4")
+    overlay.render_overlay(data, open_model, clip / "video.mp4", tmp_path / "b.mp4", vmax=0.25)
+    assert seen == [estimate, 0.25]
