@@ -617,7 +617,7 @@ def render_cmd(
     vmax: float | None = typer.Option(
         None,
         "--vmax",
-        help="Top of the uncertainty colour scale in metres (default: the 99th percentile of every row's vertex std).",
+        help="Top of the uncertainty colour scale in metres (default: the 99th percentile of the file's vertex stds).",
     ),
     body_model: Path | None = typer.Option(None, "--body-model"),
     overwrite: bool = OverwriteOpt,

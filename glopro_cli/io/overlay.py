@@ -35,7 +35,7 @@ def render_overlay(
     """Write ``out`` (H.264 MP4, which browsers play; frames at the source's presentation
     times): each frame with the meshes of the tracks seen at that frame (camera
     frame), faces coloured by the mean vertex std (turbo, 0 .. vmax m, one scale for the whole
-    video; default: the 99th percentile of every row's vertex std, as `glopro export ply`), ids at the head (``#3 predicted`` on unobserved, motion-only frames: their colours stay
+    video; default: the 99th percentile of the file's vertex stds, from up to 256 rows spread over it: :func:`~glopro_cli.io.exports.track_std_scale`), ids at the head (``#3 predicted`` on unobserved, motion-only frames: their colours stay
     on the scale), and in the top-right corner the legend saying what the colour is (1-σ vertex
     position std, cm). Returns the number of frames written."""
     info = video_io.probe(video)
