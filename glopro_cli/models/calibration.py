@@ -10,11 +10,18 @@ regime (the person observed at this frame, or predicted for 1-5, 6-15, 16-45 fra
     log σ'² = c + a + s (log σ² − c)
 
 (``a`` a log scale, ``s`` a slope about the pivot ``c``). ``s = 1`` is a plain variance scale
-``exp(a)``. Then the depth variance is added along the viewing ray, in each regime's proportion
+``exp(a)``. To it is added ``γ log(1 + n / n₀)``, where ``n`` is how many frames the filter has
+observed the person in so far (its track's hits, this frame included) and ``n₀ =
+EVIDENCE_FRAMES``: the filter accumulates each frame's image evidence as if its errors were
+independent, while the errors that matter most are one person's over the whole track (the
+stature the image model cannot see, hence the depth along the ray). Measured on the 48
+validation sequences (raw variances, `glopro track`'s floor, observed frames), the mean
+normalised squared error per dimension grows from 6.8 (β) and 0.8 (depth) in a track's first 10
+frames to 282 and 5.1 after 200: the posterior narrows and the error does not. Then the depth variance is added along the viewing ray, in each regime's proportion
 ``k`` ≥ 0: ``σ'²_x += k (x/z)² σ'²_z`` (likewise y). A monocular depth error moves the root along
 its ray, so for a person off the optical axis it is also a lateral error (measured on validation:
 the x error correlates 0.95 with (x/z)·(depth error)); Σ is diagonal, so this is the most of that
-correlation a variance can carry. The identity (a = 0, s = 1, k = 0) is what a checkpoint without
+correlation a variance can carry. The identity (a = 0, s = 1, γ = 0, k = 0) is what a checkpoint without
 a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
 (``train/calibrate.py``).
 """
@@ -47,6 +54,7 @@ _BLOCK_OF_DIM = torch.tensor(
 # regime r holds the frames with EDGES[r-1] < misses <= EDGES[r] (0: observed); beyond the last
 # edge the filter has lost the person, so the last regime also takes anything further
 EDGES = (0, 5, 15, 45)
+EVIDENCE_FRAMES = 10.0  # n₀ above: the evidence term is log(1 + n / n₀)
 
 
 def regime_names(edges: tuple[int, ...] = EDGES) -> list[str]:
@@ -60,8 +68,8 @@ def _ones(n: int, value: float) -> list[list[float]]:
 
 @dataclass
 class VarianceCalibration:
-    """offset, slope, pivot: (regimes, blocks) nested lists (a, s, c above); ray: (regimes,) the
-    k above; ``fitted_on``: what the fit saw and reached (split, sequences, figures), for the
+    """offset, slope, pivot, evidence: (regimes, blocks) nested lists (a, s, c, γ above); ray:
+    (regimes,) the k above; ``fitted_on``: what the fit saw and reached (split, sequences, figures), for the
     model card."""
 
     edges: tuple[int, ...] = EDGES
@@ -70,6 +78,7 @@ class VarianceCalibration:
     pivot: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))
     ray: list[float] = field(default_factory=lambda: [0.0] * len(EDGES))
     fitted_on: dict = field(default_factory=dict)
+    evidence: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))  # γ (regimes, blocks)
 
     @property
     def is_identity(self) -> bool:
@@ -77,6 +86,7 @@ class VarianceCalibration:
             all(a == 0.0 for r in self.offset for a in r)
             and all(s == 1.0 for r in self.slope for s in r)
             and all(k == 0.0 for k in self.ray)
+            and all(y == 0.0 for r in self.evidence for y in r)
         )
 
     def regime(self, misses: torch.Tensor) -> torch.Tensor:
@@ -84,17 +94,22 @@ class VarianceCalibration:
         edges = torch.as_tensor(self.edges[:-1], dtype=misses.dtype, device=misses.device)
         return torch.bucketize(misses, edges, right=False).clamp_max(len(self.edges) - 1)
 
-    def apply(self, g: BodyGaussian, misses: torch.Tensor) -> BodyGaussian:
+    def apply(self, g: BodyGaussian, misses: torch.Tensor, seen: torch.Tensor) -> BodyGaussian:
         """``g`` (B) with calibrated variances; ``misses`` (B,) from the filter state (0 where the
-        person is observed at this frame). The mean is untouched."""
+        person is observed at this frame), ``seen`` (B,) how many frames its filter has observed
+        the person in (this one included). The mean is untouched."""
         if self.is_identity:
             return g
         r = self.regime(misses)
-        params = (torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray))
-        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params))
+        params = (
+            torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray, self.evidence)
+        )
+        h = evidence_feature(torch.as_tensor(seen, dtype=g.logvar.dtype).reshape(-1))
+        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params, h))
 
-    def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, root_cov=None, last=None, growth: float = 0.0):
-        """:meth:`apply` for one emitted row, and its full root covariance (3,3) (the world root
+    def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, seen: int, root_cov=None, last=None, growth: float = 0.0):
+        """:meth:`apply` for one emitted row (``seen``: its track's observed frames so far), and
+        its full root covariance (3,3) (the world root
         filter's; None: none) with each axis scaled as its variance: ``ρ_i ρ_j Σ_ij`` with
         ``ρ_i = σ'_i / σ_i``, so it stays the covariance whose diagonal the posterior carries.
         ``last`` (1,85): the previous emitted row's log-variances, for a predicted row (misses
@@ -102,7 +117,7 @@ class VarianceCalibration:
         shape, held). Each regime has its own map, so without this floor the emitted variance
         could step down where the regime changes while the person is still unseen (the floor
         compares the root's camera axes across frames: a bound, not a propagation)."""
-        out = self.apply(g, misses)
+        out = self.apply(g, misses, torch.tensor([float(seen)]))
         if last is not None and int(misses.reshape(-1)[0]) > 0:
             floor = last + math.log1p(growth)
             floor[:, ErrSlices.betas] = last[:, ErrSlices.betas]
@@ -120,6 +135,8 @@ class VarianceCalibration:
             "slope": self.slope,
             "pivot": self.pivot,
             "ray": self.ray,
+            "evidence": self.evidence,
+            "evidence_frames": EVIDENCE_FRAMES,
             "fitted_on": self.fitted_on,
         }
 
@@ -130,22 +147,36 @@ class VarianceCalibration:
             return cls()
         if d.get("blocks") != list(BLOCKS):
             raise ValueError(f"calibration blocks {d.get('blocks')} are not {list(BLOCKS)}")
-        return cls(tuple(int(e) for e in d["edges"]), d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}))
+        edges = tuple(int(e) for e in d["edges"])
+        if float(d.get("evidence_frames", EVIDENCE_FRAMES)) != EVIDENCE_FRAMES:
+            raise ValueError(f"calibration evidence_frames {d['evidence_frames']} is not {EVIDENCE_FRAMES}")
+        evidence = d.get("evidence", _ones(len(edges), 0.0))  # a calibration from before the term: none
+        return cls(edges, d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}), evidence)
 
-    def table(self) -> list[tuple[str, list[float], list[float], float]]:
-        """Per regime: its name, the variance scale exp(a) and the slope s of each block, and k."""
-        rows = zip(regime_names(self.edges), self.offset, self.slope, self.ray)
-        return [(n, [math.exp(a) for a in off], list(sl), k) for n, off, sl, k in rows]
+    def table(self) -> list[tuple[str, list[float], list[float], float, list[float]]]:
+        """Per regime: its name, the variance scale exp(a) and the slope s of each block, k, and
+        each block's evidence weight γ."""
+        rows = zip(regime_names(self.edges), self.offset, self.slope, self.ray, self.evidence)
+        return [(n, [math.exp(a) for a in off], list(sl), k, list(ev)) for n, off, sl, k, ev in rows]
 
 
-def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k) -> torch.Tensor:
+def evidence_feature(seen: torch.Tensor) -> torch.Tensor:
+    """log(1 + n / n₀) of the observed-frame counts ``seen`` (B,)."""
+    return torch.log1p(seen.clamp_min(0) / EVIDENCE_FRAMES)
+
+
+def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma=None, h=None) -> torch.Tensor:
     """The map of the module docstring, differentiable in its parameters: logvar (B,85), r_CH
-    (B,3) the root means; a, s, c (B,blocks) or (blocks,); k (B,) or a scalar."""
+    (B,3) the root means; a, s, c, gamma (B,blocks) or (blocks,); k (B,) or a scalar; h (B,)
+    the evidence feature (:func:`evidence_feature`; None: no evidence term)."""
     B = logvar.shape[0]
     # each block's parameters spread over its dimensions (BLOCKS tile the 85 in order)
     a, s, c = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c))
     k = torch.as_tensor(k, dtype=logvar.dtype).expand(B)
     out = c + a + s * (logvar - c)
+    if gamma is not None and h is not None:
+        gamma = torch.as_tensor(gamma, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM]
+        out = out + gamma * torch.as_tensor(h, dtype=logvar.dtype).reshape(B, 1)
     r = ErrSlices.r_CH.start
     tan2 = (r_CH[:, :2] / r_CH[:, 2:3].abs().clamp_min(0.1)) ** 2  # (x/z)², (y/z)² of the ray
     lateral = out[:, r : r + 2].exp() + k[:, None] * tan2 * out[:, r + 2 : r + 3].exp()

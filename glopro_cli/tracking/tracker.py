@@ -110,6 +110,7 @@ class FrameResult:
     posterior: BodyGaussian
     T_WC: np.ndarray  # (4,4), NaN when the frame has no pose
     root_cov: np.ndarray | None = None  # (3,3) the root position's full covariance in the camera frame
+    seen: int = 0  # frames its track's filter has observed the person in, this one included
 
 
 @dataclass
@@ -476,15 +477,17 @@ class Tracker:
         """The rows to emit for ``res``: a confirmed track's at once; a tentative track's wait,
         and when it reaches ``min_hits`` it joins ``confirming`` (ids are given after the frame's
         association: ``_give_ids``)."""
-        # the emitted posterior gets the checkpoint's variance calibration for its regime (frames
-        # since the last observation); the filter's memory ``t.filt`` keeps the raw one
-        # (a predicted row's emitted variances never fall below the last emitted row's)
-        res.posterior, res.root_cov = self.model.calibration.apply_frame(
-            res.posterior, t.filt.misses, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth
-        )
-        t.emitted_logvar = res.posterior.logvar
         if hit:
             t.hits += 1
+        res.seen = t.hits
+        # the emitted posterior gets the checkpoint's variance calibration for its regime (frames
+        # since the last observation) and the frames observed so far; the filter's memory
+        # ``t.filt`` keeps the raw one (a predicted row's emitted variances never fall below the
+        # last emitted row's)
+        res.posterior, res.root_cov = self.model.calibration.apply_frame(
+            res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth
+        )
+        t.emitted_logvar = res.posterior.logvar
         if not t.confirmed:
             t.pending.append(res)
             if t.hits >= self.cfg.min_hits:

@@ -7,7 +7,9 @@ since the last observation. Per regime the map of each state block's log-varianc
 that the χ²₃ coverage of the 45 propagated 3D joints and of the root position matches the
 nominal levels 10 ... 99 %, each gap weighed by how far that level may be off (and, with
 a smaller weight, the coverage of each block's own error-state χ², which ties the blocks down
-separately). A plain variance scale per block (with the viewing-ray term) is tried first; where it
+separately). Each block also gets its evidence weight γ (the variance grows with the frames the
+filter has observed the person in: the filter's certainty grows faster than its accuracy). A
+plain variance scale per block (with the viewing-ray and evidence terms) is tried first; where it
 cannot bring both the 50 % and the 95 % joint coverage within tolerance, the slope of the monotone
 map is freed too.
 """
@@ -34,6 +36,7 @@ from ..models.calibration import (
     BLOCKS,
     THETA_BLOCKS,
     VarianceCalibration,
+    evidence_feature,
     full_root_cov,
     mapped_logvar,
     regime_names,
@@ -68,7 +71,8 @@ class Samples:
     """The validation posteriors of one regime: logvar (F,85); dxi (F,85) the error state of the
     GT; J (F,45,3,85) the joint Jacobian at the posterior mean; e (F,45,3) GT joints minus the
     propagated means; r (F,3) the root means; R (F,3,3) the root position's full covariance (the
-    world root filter's, else the diagonal one)."""
+    world root filter's, else the diagonal one); h (F,) the evidence feature of the frames the
+    filter had observed the person in (``models.calibration.evidence_feature``)."""
 
     logvar: torch.Tensor
     dxi: torch.Tensor
@@ -76,8 +80,9 @@ class Samples:
     e: torch.Tensor
     r: torch.Tensor
     R: torch.Tensor
+    h: torch.Tensor
 
-    FIELDS = ("logvar", "dxi", "J", "e", "r", "R")
+    FIELDS = ("logvar", "dxi", "J", "e", "r", "R", "h")
 
     def __len__(self) -> int:
         return self.logvar.shape[0]
@@ -98,9 +103,9 @@ def misses_of(observed: np.ndarray) -> np.ndarray:
 def collect(model, body: BodyModel, root: Path, split: str, observations: str, log=print) -> tuple[list, list[str]]:
     """Run the tracker over ``split`` (with `glopro track`'s default floor, which the map is
     for): per person track the emitted posteriors (uncalibrated),
-    the GT states, the misses count and the full root covariances (or None), over the frames
-    with an estimate and a camera pose. Returns ([(BodyGaussian, BodyState, misses, root_cov)],
-    the sequence names)."""
+    the GT states, the misses count, the full root covariances (or None) and the rows'
+    observed-frame counts, over the frames with an estimate and a camera pose. Returns
+    ([(BodyGaussian, BodyState, misses, root_cov, seen)], the sequence names)."""
     from ..data.observations import load_observations
     from ..data.sequences import load_tracks, sequence_files
     from ..eval.runner import predict_sequence
@@ -120,19 +125,21 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
                 ok = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1) & t.valid.numpy().astype(bool)
                 idx = np.nonzero(ok)[0]
                 cov = None if pred.root_cov is None else pred.root_cov[idx]
-                out.append(
-                    (pred.g.map(lambda a, i=idx: a[i]), t.gt_C.map(lambda a, i=idx: a[i]), misses_of(pred.observed)[idx], cov)
-                )
+                g, gt = pred.g.map(lambda a, i=idx: a[i]), t.gt_C.map(lambda a, i=idx: a[i])
+                out.append((g, gt, misses_of(pred.observed)[idx], cov, pred.seen[idx]))
             names.append(f.stem)
     finally:
         model.calibration = raw
     return out, names
 
 
-def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov=None, chunk: int = 256) -> Samples:
+def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov=None, seen=None, chunk: int = 256) -> Samples:
     """The fitting tensors (float64 logvar and errors, float32 Jacobians) of posteriors ``g``
-    (``root_cov`` (F,3,3) or None: their full root covariances)."""
+    (``root_cov`` (F,3,3) or None: their full root covariances; ``seen`` (F,) their filters'
+    observed-frame counts, None: 0)."""
     R = full_root_cov(g.logvar.double(), None if root_cov is None else torch.as_tensor(root_cov, dtype=torch.float64))
+    F = g.logvar.shape[0]
+    h = evidence_feature(torch.zeros(F, dtype=torch.float64) if seen is None else torch.as_tensor(seen, dtype=torch.float64))
     parts = []
     for s in range(0, g.logvar.shape[0], chunk):
         rows = slice(s, s + chunk)
@@ -143,7 +150,15 @@ def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov=None, c
             mean45 = joints45(body, chain)
             gt45 = joints45(body, pose_chain(body, ts.map(lambda a: a.float())))
         parts.append(
-            Samples(gs.logvar.clone(), ts.boxminus(gs.mean), J.clone(), (gt45 - mean45).double(), gs.mean.r_CH.clone(), R[rows])
+            Samples(
+                gs.logvar.clone(),
+                ts.boxminus(gs.mean),
+                J.clone(),
+                (gt45 - mean45).double(),
+                gs.mean.r_CH.clone(),
+                R[rows],
+                h[rows],
+            )
         )
     return Samples(*(torch.cat([getattr(p, f) for p in parts]) for f in Samples.FIELDS))
 
@@ -209,33 +224,62 @@ def initial_offsets(x: Samples) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(a, dtype=torch.float64), torch.tensor(c, dtype=torch.float64)
 
 
-def fit_regime(x: Samples, free_slope: bool, steps: int = STEPS, seed: int = 0) -> tuple[list, list, list, float]:
-    """(offset, slope, pivot) per block and the ray weight k minimising :func:`objective` on (a
-    subsample of) ``x``."""
+def initial_evidence(x: Samples) -> torch.Tensor:
+    """Per block a first evidence weight γ: the slope of the maximum-likelihood log scale (log
+    mean e²/σ²) over four quantile bins of the evidence feature h (0 where h hardly varies)."""
+    h = x.h
+    q = torch.quantile(h, torch.tensor([0.25, 0.5, 0.75], dtype=h.dtype))
+    bins = torch.bucketize(h, q)
+    centres = torch.stack(
+        [h[bins == b].mean() if (bins == b).any() else torch.tensor(float("nan"), dtype=h.dtype) for b in range(4)]
+    )
+    ok = torch.isfinite(centres)
+    if ok.sum() < 2 or float(centres[ok].max() - centres[ok].min()) < 0.1:
+        return torch.zeros(len(BLOCKS), dtype=torch.float64)
+    out = []
+    for name in BLOCKS:
+        sl = BLOCK_SLICES[name]
+        z = (x.dxi[:, sl] ** 2 / x.logvar[:, sl].exp()).mean(-1)
+        ls = torch.stack(
+            [z[bins == b].mean().clamp_min(1e-12).log() if ok[b] else torch.tensor(0.0, dtype=z.dtype) for b in range(4)]
+        )
+        c, y = centres[ok].double(), ls[ok].double()
+        out.append(float(((c - c.mean()) * (y - y.mean())).sum() / ((c - c.mean()) ** 2).sum()))
+    return torch.tensor(out, dtype=torch.float64).clamp(-1.0, 2.0)
+
+
+def fit_regime(x: Samples, free_slope: bool, evidence: bool = True, steps: int = STEPS, seed: int = 0) -> tuple:
+    """(offset, slope, pivot) per block, the ray weight k and (``evidence``, else 0) each block's
+    evidence weight γ minimising :func:`objective` on (a subsample of) ``x``."""
     gen = torch.Generator().manual_seed(seed)
     fit = x.rows(torch.randperm(len(x), generator=gen)[:FIT_FRAMES]) if len(x) > FIT_FRAMES else x
     a0, c = initial_offsets(fit)
-    a = a0.clone().requires_grad_(True)
+    g0 = initial_evidence(fit) if evidence else torch.zeros(len(BLOCKS), dtype=torch.float64)
+    # the offsets at the mean feature, so that γ starts as a tilt about it
+    a = (a0 - g0 * fit.h.mean()).clone().requires_grad_(True)
+    gamma = g0.clone().requires_grad_(True)
     u = torch.zeros(len(BLOCKS), dtype=torch.float64, requires_grad=True)  # the slope, monotone, in 1/4 .. 4
     v = torch.tensor(-2.0, dtype=torch.float64, requires_grad=True)  # k = softplus(v) >= 0
-    opt = torch.optim.Adam([a, v, u] if free_slope else [a, v], lr=0.05)
+    opt = torch.optim.Adam([a, v] + ([u] if free_slope else []) + ([gamma] if evidence else []), lr=0.05)
     for _ in range(steps):
         opt.zero_grad()
-        loss = objective(fit, mapped_logvar(fit.logvar, fit.r, a, _slope(u), c, torch.nn.functional.softplus(v)))
+        lv = mapped_logvar(fit.logvar, fit.r, a, _slope(u), c, torch.nn.functional.softplus(v), gamma, fit.h)
+        loss = objective(fit, lv)
         loss.backward()
         opt.step()
     s = _slope(u) if free_slope else torch.ones_like(u)
-    return a.detach().tolist(), s.detach().tolist(), c.tolist(), float(torch.nn.functional.softplus(v.detach()))
+    k = float(torch.nn.functional.softplus(v.detach()))
+    return a.detach().tolist(), s.detach().tolist(), c.tolist(), k, gamma.detach().tolist()
 
 
 def _slope(u: torch.Tensor) -> torch.Tensor:
     return torch.exp(math.log(MAX_SLOPE) * torch.tanh(u))
 
 
-def figures(x: Samples, a, s, c, k) -> dict[str, float]:
+def figures(x: Samples, a, s, c, k, gamma) -> dict[str, float]:
     """Validation figures of a fitted map: joint and root coverage at 50/95 %, χ² mean."""
     with torch.no_grad():
-        lv = mapped_logvar(x.logvar, x.r, *(torch.as_tensor(p, dtype=torch.float64) for p in (a, s, c, k)))
+        lv = mapped_logvar(x.logvar, x.r, *(torch.as_tensor(p, dtype=torch.float64) for p in (a, s, c, k, gamma)), x.h)
         parts = chi2_parts(x, lv)
     out = {"frames": len(x), "chi2_mean": float(parts["joints"].mean())}
     for name in ("joints", "root"):
@@ -248,36 +292,38 @@ def meets_targets(f: dict) -> bool:
     return all(abs(f[f"joints{round(lvl * 100)}"] - lvl) <= tol for lvl, tol in TOLERANCE.items())
 
 
-def fit(per_track: list, edges=None, log=print) -> VarianceCalibration:
-    """The calibration of the posteriors ``per_track`` [(BodyGaussian, BodyState, misses, root_cov)]."""
+def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> VarianceCalibration:
+    """The calibration of the posteriors ``per_track`` [(BodyGaussian, BodyState, misses,
+    root_cov, seen)] (``seen`` may be left out: 0); ``evidence`` False: no evidence term (γ = 0)."""
     body = load_body_model()
     cal = VarianceCalibration() if edges is None else VarianceCalibration(edges=tuple(edges))
     regimes: dict[int, list] = {}
-    for g, gt, misses, root_cov in per_track:
+    for g, gt, misses, root_cov, *rest in per_track:
+        seen = torch.as_tensor(rest[0] if rest else np.zeros(len(misses)), dtype=torch.float64)
         r = cal.regime(torch.as_tensor(misses)).numpy()
         R = full_root_cov(g.logvar.double(), None if root_cov is None else torch.as_tensor(root_cov, dtype=torch.float64))
         for i in np.unique(r):
             m = torch.as_tensor(r == i)
-            regimes.setdefault(int(i), []).append((g.map(lambda a, m=m: a[m]), gt.map(lambda a, m=m: a[m]), R[m]))
+            regimes.setdefault(int(i), []).append((g.map(lambda a, m=m: a[m]), gt.map(lambda a, m=m: a[m]), R[m], seen[m]))
     n_b = len(BLOCKS)
-    identity = ([0.0] * n_b, [1.0] * n_b, [0.0] * n_b, 0.0)
+    identity = ([0.0] * n_b, [1.0] * n_b, [0.0] * n_b, 0.0, [0.0] * n_b)
     params, report = [], {}
     for i, name in enumerate(regime_names(cal.edges)):
         items = regimes.get(i, [])
-        n = sum(int(g.logvar.shape[0]) for g, _, _ in items)
+        n = sum(int(it[0].logvar.shape[0]) for it in items)
         if n < MIN_FRAMES:
             params.append(params[-1] if params else identity)
             report[name] = {"frames": n, "map": "the previous regime's (too few frames)"}
             log(f"calibrate: {name}: {n} frames, takes the previous regime's map")
             continue
-        g = BodyGaussian.cat([g for g, _, _ in items])
-        gt = BodyState.cat([t for _, t, _ in items]).map(lambda a: a.double())
-        x = samples_of(body, g, gt, torch.cat([R for _, _, R in items]))
+        g = BodyGaussian.cat([it[0] for it in items])
+        gt = BodyState.cat([it[1] for it in items]).map(lambda a: a.double())
+        x = samples_of(body, g, gt, torch.cat([it[2] for it in items]), torch.cat([it[3] for it in items]))
         before = figures(x, *identity)
-        best, kind = fit_regime(x, free_slope=False), "scale"
+        best, kind = fit_regime(x, free_slope=False, evidence=evidence), "scale"
         f = figures(x, *best)
         if not meets_targets(f):
-            other = fit_regime(x, free_slope=True)
+            other = fit_regime(x, free_slope=True, evidence=evidence)
             f2 = figures(x, *other)
             if _gap(f2) < _gap(f):
                 best, f, kind = other, f2, "monotone map"
@@ -287,7 +333,7 @@ def fit(per_track: list, edges=None, log=print) -> VarianceCalibration:
             f"calibrate: {name}: {len(x)} frames, {kind}; joints cov50 {before['joints50']:.3f} -> {f['joints50']:.3f}, "
             f"cov95 {before['joints95']:.3f} -> {f['joints95']:.3f}; root cov95 {before['root95']:.3f} -> {f['root95']:.3f}"
         )
-    cal.offset, cal.slope, cal.pivot, cal.ray = (list(p) for p in zip(*params))
+    cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence = (list(p) for p in zip(*params))
     cal.fitted_on = {"regimes": report}
     return cal
 

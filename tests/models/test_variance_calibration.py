@@ -30,7 +30,7 @@ def test_map_scales_each_block_and_keeps_the_mean():
     cal.offset[0][b["betas"]], cal.offset[0][b["r_z"]] = math.log(2.0), math.log(9.0)
     cal.slope[0][b["theta05"]], cal.pivot[0][b["theta05"]] = 0.5, -2.0
     g = BodyGaussian(BodyState.neutral(2, depth=3.0), torch.full((2, ERR_DIM), -4.0))
-    out = cal.apply(g, torch.tensor([0, 3]))
+    out = cal.apply(g, torch.tensor([0, 3]), torch.tensor([20, 20]))
     S = ErrSlices
     assert torch.allclose(out.var[0, S.betas], 2 * g.var[0, S.betas])
     assert torch.allclose(out.var[0, S.r_CH][2], 9 * g.var[0, S.r_CH][2])
@@ -42,13 +42,37 @@ def test_map_scales_each_block_and_keeps_the_mean():
     assert torch.equal(out.mean.r_CH, g.mean.r_CH)
 
 
+def test_evidence_term_widens_a_long_track_s_variances_by_its_observed_frames():
+    """γ log(1 + n / n₀): the filter's accumulated certainty is discounted with the frames it
+    has observed the person in; a block with γ = 0 and a new track (n = 0) are untouched."""
+    from glopro_cli.models.calibration import EVIDENCE_FRAMES
+
+    cal = VarianceCalibration()
+    b = {name: i for i, name in enumerate(BLOCKS)}
+    cal.evidence[0][b["betas"]] = 1.0
+    cal.evidence[0][b["r_z"]] = 0.5
+    g = BodyGaussian(BodyState.neutral(3, depth=3.0), torch.full((3, ERR_DIM), -4.0))
+    n = torch.tensor([0.0, EVIDENCE_FRAMES, 9 * EVIDENCE_FRAMES])
+    out = cal.apply(g, torch.tensor([0, 0, 0]), n)
+    S = ErrSlices
+    torch.testing.assert_close(out.logvar[0], g.logvar[0])
+    torch.testing.assert_close(out.var[:, S.betas], g.var[:, S.betas] * torch.tensor([1.0, 2.0, 10.0])[:, None])
+    torch.testing.assert_close(out.var[:, S.r_CH][:, 2], g.var[:, S.r_CH][:, 2] * torch.tensor([1.0, 2.0, 10.0]).sqrt())
+    torch.testing.assert_close(out.logvar[:, S.theta], g.logvar[:, S.theta])
+    assert not cal.is_identity
+    # a calibration written before the term loads with γ = 0
+    d = cal.to_dict()
+    del d["evidence"], d["evidence_frames"]
+    assert VarianceCalibration.from_dict(d).evidence == [[0.0] * len(BLOCKS) for _ in range(4)]
+
+
 def test_ray_term_adds_depth_variance_off_the_optical_axis():
     cal = VarianceCalibration()
     cal.ray = [1.0, 0.0, 0.0, 0.0]
     mean = BodyState.neutral(2, depth=4.0)
     mean.r_CH[1, 0] = 2.0  # the second person half a depth off axis: (x/z)² = 1/4
     g = BodyGaussian(mean, torch.full((2, ERR_DIM), -4.0))
-    out = cal.apply(g, torch.tensor([0, 0]))
+    out = cal.apply(g, torch.tensor([0, 0]), torch.tensor([5, 5]))
     v, v0 = out.var[:, ErrSlices.r_CH], g.var[:, ErrSlices.r_CH]
     torch.testing.assert_close(v[0], v0[0])  # on the axis nothing changes
     torch.testing.assert_close(v[1, 0], v0[1, 0] + 0.25 * v0[1, 2])
@@ -89,8 +113,8 @@ def test_full_root_covariance_is_scaled_with_its_diagonal():
     logvar = torch.full((1, ERR_DIM), -4.0)
     logvar[0, ErrSlices.r_CH] = torch.log(torch.as_tensor(np.diag(cov).copy(), dtype=torch.float32))
     g = BodyGaussian(BodyState.neutral(1, depth=3.0), logvar)
-    out, cov2 = cal.apply_frame(g, torch.tensor([0]), cov)
+    out, cov2 = cal.apply_frame(g, torch.tensor([0]), 12, cov)
     np.testing.assert_allclose(np.diag(cov2), out.var[0, ErrSlices.r_CH].numpy(), rtol=1e-5)
     corr = lambda c: c[0, 2] / np.sqrt(c[0, 0] * c[2, 2])  # noqa: E731
     np.testing.assert_allclose(corr(cov2), corr(cov), rtol=1e-6)
-    np.testing.assert_allclose(cal.apply_frame(g, torch.tensor([3]), cov)[1], cov, rtol=1e-6)  # identity regime
+    np.testing.assert_allclose(cal.apply_frame(g, torch.tensor([3]), 12, cov)[1], cov, rtol=1e-6)  # identity regime

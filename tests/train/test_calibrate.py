@@ -99,3 +99,18 @@ def test_emitted_predictions_never_gain_certainty_at_a_regime_boundary(val_and_t
 def test_misses_count_like_the_filter():
     obs = np.array([True, False, False, True, False, True])
     assert misses_of(obs).tolist() == [0, 1, 2, 0, 1, 0]
+
+
+def test_rows_carry_the_observed_frames_their_filter_has_seen(val_and_test):
+    """The evidence term's count: +1 per observed frame, held through a gap."""
+    body = load_body_model()
+    tracks = load_tracks(sequence_files(val_and_test, "val")[0], body)
+    obs = [load_observations(val_and_test, t, "gt") for t in tracks]
+    obs[0].found[15:25] = False
+    model, _ = load_checkpoint(weights_file("lift"))
+    pred = predict_sequence(model, body, tracks, obs, ground="off")[0]
+    rows = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1)
+    expected = np.cumsum(pred.observed)
+    assert rows.sum() > 20
+    np.testing.assert_array_equal(pred.seen[rows], expected[rows])
+    assert (pred.seen[15:25] == pred.seen[14]).all()
