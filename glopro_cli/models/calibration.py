@@ -17,12 +17,12 @@ independent, while the errors that matter most are one person's over the whole t
 stature the image model cannot see, hence the depth along the ray). Measured on the 48
 validation sequences (raw variances, `glopro track`'s floor, observed frames), the mean
 normalised squared error per dimension grows from 6.8 (β) and 0.8 (depth) in a track's first 10
-frames to 282 and 5.1 after 200: the posterior narrows and the error does not. Then the depth variance is added along the viewing ray, in each regime's proportion
-``k`` ≥ 0: ``σ'²_x += k (x/z)² σ'²_z`` (likewise y). A monocular depth error moves the root along
+frames to 282 and 5.1 after 200: the posterior narrows and the error does not. Then the depth
+variance is added along the viewing ray, in each regime's proportion ``k`` ≥ 0: ``σ'²_x += k (x/z)² σ'²_z`` (likewise y). A monocular depth error moves the root along
 its ray, so for a person off the optical axis it is also a lateral error (measured on validation:
 the x error correlates 0.95 with (x/z)·(depth error)); Σ is diagonal, so this is the most of that
-correlation a variance can carry. The identity (a = 0, s = 1, γ = 0, k = 0) is what a checkpoint without
-a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
+correlation a variance can carry. The identity (a = 0, s = 1, γ = 0, k = 0) is what a checkpoint
+without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
 (``train/calibrate.py``).
 """
 
@@ -69,8 +69,8 @@ def _ones(n: int, value: float) -> list[list[float]]:
 @dataclass
 class VarianceCalibration:
     """offset, slope, pivot, evidence: (regimes, blocks) nested lists (a, s, c, γ above); ray:
-    (regimes,) the k above; ``fitted_on``: what the fit saw and reached (split, sequences, figures), for the
-    model card."""
+    (regimes,) the k above; ``fitted_on``: what the fit saw and reached (split, sequences,
+    figures), for the model card."""
 
     edges: tuple[int, ...] = EDGES
     offset: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))
@@ -109,8 +109,7 @@ class VarianceCalibration:
 
     def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, seen: int, root_cov=None, last=None, growth: float = 0.0):
         """:meth:`apply` for one emitted row (``seen``: its track's observed frames so far), and
-        its full root covariance (3,3) (the world root
-        filter's; None: none) with each axis scaled as its variance: ``ρ_i ρ_j Σ_ij`` with
+        its full root covariance (3,3) (the world root filter's; None: none) with each axis scaled as its variance: ``ρ_i ρ_j Σ_ij`` with
         ``ρ_i = σ'_i / σ_i``, so it stays the covariance whose diagonal the posterior carries.
         ``last`` (1,85): the previous emitted row's log-variances, for a predicted row (misses
         > 0): its variances are at least those, grown by ``growth`` (β, one person's constant
@@ -153,30 +152,21 @@ class VarianceCalibration:
         evidence = d.get("evidence", _ones(len(edges), 0.0))  # a calibration from before the term: none
         return cls(edges, d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}), evidence)
 
-    def table(self) -> list[tuple[str, list[float], list[float], float, list[float]]]:
-        """Per regime: its name, the variance scale exp(a) and the slope s of each block, k, and
-        each block's evidence weight γ."""
-        rows = zip(regime_names(self.edges), self.offset, self.slope, self.ray, self.evidence)
-        return [(n, [math.exp(a) for a in off], list(sl), k, list(ev)) for n, off, sl, k, ev in rows]
-
 
 def evidence_feature(seen: torch.Tensor) -> torch.Tensor:
     """log(1 + n / n₀) of the observed-frame counts ``seen`` (B,)."""
     return torch.log1p(seen.clamp_min(0) / EVIDENCE_FRAMES)
 
 
-def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma=None, h=None) -> torch.Tensor:
+def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma, h) -> torch.Tensor:
     """The map of the module docstring, differentiable in its parameters: logvar (B,85), r_CH
     (B,3) the root means; a, s, c, gamma (B,blocks) or (blocks,); k (B,) or a scalar; h (B,)
-    the evidence feature (:func:`evidence_feature`; None: no evidence term)."""
+    the evidence feature (:func:`evidence_feature`)."""
     B = logvar.shape[0]
     # each block's parameters spread over its dimensions (BLOCKS tile the 85 in order)
-    a, s, c = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c))
+    a, s, c, gamma = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c, gamma))
     k = torch.as_tensor(k, dtype=logvar.dtype).expand(B)
-    out = c + a + s * (logvar - c)
-    if gamma is not None and h is not None:
-        gamma = torch.as_tensor(gamma, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM]
-        out = out + gamma * torch.as_tensor(h, dtype=logvar.dtype).reshape(B, 1)
+    out = c + a + s * (logvar - c) + gamma * torch.as_tensor(h, dtype=logvar.dtype).reshape(B, 1)
     r = ErrSlices.r_CH.start
     tan2 = (r_CH[:, :2] / r_CH[:, 2:3].abs().clamp_min(0.1)) ** 2  # (x/z)², (y/z)² of the ray
     lateral = out[:, r : r + 2].exp() + k[:, None] * tan2 * out[:, r + 2 : r + 3].exp()

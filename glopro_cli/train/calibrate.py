@@ -133,13 +133,12 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
     return out, names
 
 
-def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov=None, seen=None, chunk: int = 256) -> Samples:
+def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov, seen, chunk: int = 256) -> Samples:
     """The fitting tensors (float64 logvar and errors, float32 Jacobians) of posteriors ``g``
     (``root_cov`` (F,3,3) or None: their full root covariances; ``seen`` (F,) their filters'
-    observed-frame counts, None: 0)."""
+    observed-frame counts)."""
     R = full_root_cov(g.logvar.double(), None if root_cov is None else torch.as_tensor(root_cov, dtype=torch.float64))
-    F = g.logvar.shape[0]
-    h = evidence_feature(torch.zeros(F, dtype=torch.float64) if seen is None else torch.as_tensor(seen, dtype=torch.float64))
+    h = evidence_feature(torch.as_tensor(seen, dtype=torch.float64))
     parts = []
     for s in range(0, g.logvar.shape[0], chunk):
         rows = slice(s, s + chunk)
@@ -294,12 +293,12 @@ def meets_targets(f: dict) -> bool:
 
 def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> VarianceCalibration:
     """The calibration of the posteriors ``per_track`` [(BodyGaussian, BodyState, misses,
-    root_cov, seen)] (``seen`` may be left out: 0); ``evidence`` False: no evidence term (γ = 0)."""
+    root_cov, seen)]; ``evidence`` False: no evidence term (γ = 0)."""
     body = load_body_model()
     cal = VarianceCalibration() if edges is None else VarianceCalibration(edges=tuple(edges))
     regimes: dict[int, list] = {}
-    for g, gt, misses, root_cov, *rest in per_track:
-        seen = torch.as_tensor(rest[0] if rest else np.zeros(len(misses)), dtype=torch.float64)
+    for g, gt, misses, root_cov, seen in per_track:
+        seen = torch.as_tensor(seen, dtype=torch.float64)
         r = cal.regime(torch.as_tensor(misses)).numpy()
         R = full_root_cov(g.logvar.double(), None if root_cov is None else torch.as_tensor(root_cov, dtype=torch.float64))
         for i in np.unique(r):
