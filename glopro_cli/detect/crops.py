@@ -60,7 +60,7 @@ class Crop:
     size: int
 
 
-def _undistort(K: Intrinsics, uv: np.ndarray) -> np.ndarray:
+def undistort_pixels(K: Intrinsics, uv: np.ndarray) -> np.ndarray:
     """Pixels (N, 2) of the real (distorted) image -> pixels of the ideal pinhole image."""
     if not K.distortion or not any(K.distortion):
         return uv
@@ -77,7 +77,7 @@ def _undistort_jacobian(K: Intrinsics, uv: np.ndarray, eps: float = 0.25) -> np.
     for c in range(2):
         d = np.zeros(2)
         d[c] = eps
-        J[:, :, c] = (_undistort(K, uv + d) - _undistort(K, uv - d)) / (2 * eps)
+        J[:, :, c] = (undistort_pixels(K, uv + d) - undistort_pixels(K, uv - d)) / (2 * eps)
     return J
 
 
@@ -109,7 +109,7 @@ def box_focals(K: Intrinsics, bboxes: np.ndarray, size: int = CROP_SIZE, scale: 
         1,
     )  # (B, 4, 2): left, right, top, bottom edge midpoints
     edges = (c[:, None] + steps).reshape(-1, 2)
-    rays = pixel_rays(torch.as_tensor(_undistort(K, edges)), K.K_torch(torch.float64)).numpy().reshape(-1, 4, 3)
+    rays = pixel_rays(torch.as_tensor(undistort_pixels(K, edges)), K.K_torch(torch.float64)).numpy().reshape(-1, 4, 3)
     across = np.arccos(np.clip((rays[:, 0] * rays[:, 1]).sum(-1), -1, 1))
     down = np.arccos(np.clip((rays[:, 2] * rays[:, 3]).sum(-1), -1, 1))
     theta = np.maximum(np.maximum(across, down), 1e-6)
@@ -131,7 +131,7 @@ def crop_geometry(
     kp_cov = np.asarray(kp_cov, np.float64)
     B, J = keypoints.shape[:2]
     Kt = K.K_torch(torch.float64)
-    centres = _undistort(K, 0.5 * (bboxes[:, :2] + bboxes[:, 2:]))
+    centres = undistort_pixels(K, 0.5 * (bboxes[:, :2] + bboxes[:, 2:]))
     R_VC = virtual_camera_rotation(torch.as_tensor(centres), Kt)
     focal = box_focals(K, bboxes, size, scale)
     K_V = torch.stack([virtual_intrinsics(f, size, dtype=torch.float64) for f in focal])
@@ -139,7 +139,7 @@ def crop_geometry(
     kps_V = np.empty((B, J, 3))
     cov_V = np.empty((B, J, 2, 2))
     for b in range(B):
-        und = _undistort(K, keypoints[b, :, :2])
+        und = undistort_pixels(K, keypoints[b, :, :2])
         uv, Jh = _apply_h(H[b], und)
         Jt = Jh @ _undistort_jacobian(K, keypoints[b, :, :2])
         kps_V[b, :, :2] = uv

@@ -24,7 +24,10 @@ depth bias s (7 numbers, full 7×7 covariance), updated by a Kalman filter:
   model sees standing still is triangulated by a moving camera;
 - ground measurement: the lowest foot point (toe or heel) lies on the ground plane, a scalar
   measurement linear in p (the foot's offset from the pelvis comes from the posture): it turns
-  the feet of a person into depth.
+  the feet of a person into depth;
+- stance measurement: a still foot point triangulated from camera motion (``models.stance``)
+  is where the body's foot point stands, a 3D measurement linear in p and s: metric depth that
+  does not carry the person's stature.
 
 A ground measurement far from the prediction (beyond the χ² gate) counts with a noise grown in
 proportion (a bounded, Huber-like step). The output is the root
@@ -78,6 +81,9 @@ class RootFilterConfig:
     # val_000-007). Fitted on validation with the filter (see weights/README.md).
     sole_clearance: float = 0.035
     gate_chi2: float = 16.0  # a measurement farther than this (Mahalanobis²) from the prediction is skipped
+    # m: the posture's error in a foot point's offset from the pelvis (foot_measurement).
+    # Validation (the 9 moving-camera sequences of val_000-015, G-MPJPE): 0.03 -> 366.0, 0.05 -> 365.6
+    stance_sigma: float = 0.05
     # the learned motion model's root displacement as a velocity measurement (its 1-σ, m/frame;
     # 0: not used): it reads the gait, so it could tell a standing person from a walking one.
     # Off: with the shipped motion model it made validation G-MPJPE worse (395 vs 293 mm at σ 0.01)
@@ -226,6 +232,22 @@ def ground_measurement(b, foot_offset_W, plane, mask, cfg: RootFilterConfig):
     # robust, not gated: a person far off the ground (a bad first depth) is pulled in over a few
     # frames; a person on stairs or jumping moves the belief by a bounded step only
     return _update(b, H, z, R, mask, cfg.gate_chi2, robust=True)
+
+
+def foot_measurement(b, foot_offset_W, point_W, point_cov, cfg: RootFilterConfig):
+    """Update with "this foot point stands at ``point_W``": a stance foot triangulated from
+    camera motion (``models.stance``), p + (1 − s) o = X with o (B,3) the foot point's offset
+    from the pelvis in W as the estimated body has it now, X (B,3) the point and ``point_cov``
+    (B,3,3) its covariance, grown by ``stance_sigma`` for the posture's own error in o. The
+    point is metric whatever the person's stature, so it fixes the depth along the ray and,
+    through s, the image prior's depth bias. Robust as the ground is."""
+    B = foot_offset_W.shape[0]
+    H = torch.zeros(B, 3, DIM, dtype=foot_offset_W.dtype)
+    H[:, :, :3] = torch.eye(3)
+    H[:, :, 6] = -foot_offset_W
+    z = point_W - foot_offset_W
+    R = point_cov + cfg.stance_sigma**2 * torch.eye(3, dtype=point_cov.dtype)
+    return _update(b, H, z, R, torch.ones(B, dtype=torch.bool), cfg.gate_chi2, robust=True)
 
 
 def birth(r_C, var_C, T_WC, cfg: RootFilterConfig) -> RootBelief:

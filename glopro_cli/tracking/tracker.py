@@ -27,15 +27,18 @@ from scipy.optimize import linear_sum_assignment
 from ..body.lbs import joints45, pose_chain
 from ..body.model import BodyModel
 from ..body.state import ErrSlices
+from ..detect.crops import undistort_pixels
 from ..detect.nms import iou as box_iou
 from ..geometry.camera import Intrinsics, project
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
+from ..models import root_filter as RF
 from ..models.filter import FilterConfig, FilterState, WorldContext, motion_prior
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
 from ..models.ground import GroundEstimator, Plane
 from ..models.inputs import lift_input
+from ..models.stance import BODY_POINTS, FootTriangulator, StanceConfig
 from ..options import DEFAULT_GROUND
 from .reid import LostTrack, Profile, ReidConfig, appearance, bhattacharyya, blend
 from .reid import assign as reid_assign
@@ -97,6 +100,9 @@ class TrackerConfig:
     # the ground plane for the world root filter: "auto" (estimated from the tracked people's
     # feet, models.ground), "off", or a models.ground.Plane in the trajectory's world frame
     ground: object = DEFAULT_GROUND
+    # stance feet triangulated from camera motion (models.stance): metric points that do not
+    # carry the person's stature, measurements of its root in the world root filter
+    stance: StanceConfig = field(default_factory=StanceConfig)
 
 
 @dataclass
@@ -127,6 +133,7 @@ class Track:
     vanished: int = 0  # unobserved frames in view and unoccluded since the last observation
     profile: Profile | None = None  # what re-identifies it (tracking.reid), from its observed frames
     emitted_logvar: torch.Tensor | None = None  # (1,85) the last emitted (calibrated) row's
+    stance: FootTriangulator | None = None  # its still feet, for the ground (models.stance)
 
 
 class Tracker:
@@ -261,6 +268,7 @@ class Tracker:
             )
             root_cov = self.world.root_cov
             self._add_ground_evidence([t.confirmed for t in live])
+            feet_W = self._foot_points(post, T_k)
             pred_rows = [r for r in range(L) if bool(valid[r]) and r not in det_of]
             boxes = dict(zip(pred_rows, self._predicted_2d(post.map(lambda a: a[pred_rows]))[1])) if pred_rows else {}
             for r, t in enumerate(live):
@@ -277,8 +285,10 @@ class Tracker:
                 if r in det_of:
                     d = dets[det_of[r]]
                     self._observe(t, frame, g, cov, T_k, det_apps[det_of[r]])
+                    self._triangulate(t, d, T_k, None if feet_W is None else feet_W[r])
                     out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 else:
+                    self._triangulate(t, None, T_k, None)
                     res = FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np, cov)
                     out += self._record(t, res, False, confirming)
                 survivors.append(t)
@@ -292,6 +302,7 @@ class Tracker:
                 self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter, world=self.world
             )
             root_cov = self.world.root_cov
+            feet_W = self._foot_points(post, T_k)
             for j, di in enumerate(born):
                 t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person, first_frame=frame)
                 self.next_key += 1
@@ -299,6 +310,7 @@ class Tracker:
                 g = post.map(lambda a, j=j: a[j : j + 1])
                 cov = None if root_cov is None else root_cov[j].numpy()
                 self._observe(t, frame, g, cov, T_k, det_apps[di])
+                self._triangulate(t, d, T_k, None if feet_W is None else feet_W[j])
                 out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 survivors.append(t)
         self.tracks = survivors
@@ -473,6 +485,51 @@ class Tracker:
         if keep.any():
             self.ground_estimator.add(up[keep], feet[keep])
 
+    def _triangulates(self) -> bool:
+        """Whether stance feet are triangulated: with the world root filter (not for no-cov,
+        not without a world frame)."""
+        m = self.model.cfg.motion
+        return self.cfg.stance.enabled and self.cfg.filter.root.enabled and m.use_world and not m.deterministic
+
+    def _foot_points(self, post: BodyGaussian, T_k: torch.Tensor) -> np.ndarray | None:
+        """Where the posteriors (B) put the stance landmarks' body points and the pelvis, in W
+        (B,5,3: the four points, then the pelvis); None when nothing triangulates."""
+        if not self._triangulates():
+            return None
+        j = joints45(self.body, pose_chain(self.body, post.mean))[:, [*BODY_POINTS, 0]].double()
+        return (j @ T_k[:3, :3].double().T + T_k[:3, 3].double()).numpy()
+
+    def _triangulate(self, t: Track, det, T_k: torch.Tensor, feet_W: np.ndarray | None) -> None:
+        """The track's foot landmarks of this frame (``det``; None: unobserved) into its stance
+        runs, with where its posterior has those points and its pelvis (``feet_W`` (5,3) in W).
+        A run that ended at an observed frame gives a stance point: a measurement of the track's
+        root belief (its foot stood there up to this frame), which the next frame's filter step
+        starts from."""
+        if not self._triangulates() or t.filt.root is None:
+            return
+        if t.stance is None:
+            t.stance = FootTriangulator(self.cfg.stance)
+        if det is None:
+            t.stance.miss()  # the runs end; without this frame's body there is nothing to tie them to
+            return
+        kp = np.array(det.keypoints, np.float64)
+        kp[:, 2] *= det.presence
+        kp[:, :2] = undistort_pixels(self.K, kp[:, :2])  # rays through a pinhole
+        points = t.stance.observe(kp, T_k.double().numpy(), self.K.K, feet_W[:4])
+        if not points:
+            return
+        b = t.filt.root
+        for j, X, cov in points:
+            off = torch.as_tensor(feet_W[j] - feet_W[4], dtype=b.x.dtype)[None]
+            b, _ = RF.foot_measurement(
+                b,
+                off,
+                torch.as_tensor(X, dtype=b.x.dtype)[None],
+                torch.as_tensor(cov, dtype=b.x.dtype)[None],
+                self.cfg.filter.root,
+            )
+        t.filt.root = b
+
     def _record(self, t: Track, res: FrameResult, hit: bool, confirming: list[Track]) -> list[tuple[int, FrameResult]]:
         """The rows to emit for ``res``: a confirmed track's at once; a tentative track's wait,
         and when it reaches ``min_hits`` it joins ``confirming`` (ids are given after the frame's
@@ -535,6 +592,7 @@ class Tracker:
                     "vanished": t.vanished,
                     "profile": None if t.profile is None else t.profile.state_dict(),
                     "emitted_logvar": t.emitted_logvar,
+                    "stance": None if t.stance is None else t.stance.state_dict(),
                 }
                 for t in self.tracks
             ],
@@ -575,10 +633,18 @@ class Tracker:
                 vanished=t.get("vanished", 0),
                 profile=None if t.get("profile") is None else Profile.from_state_dict(t["profile"]),
                 emitted_logvar=t.get("emitted_logvar"),
+                stance=self._stance_from(t.get("stance")),
             )
             for t in sd["tracks"]
         ]
         self.lost = [LostTrack.from_state_dict(d) for d in sd.get("lost", [])]
+
+    def _stance_from(self, d: dict | None) -> FootTriangulator | None:
+        if d is None:
+            return None
+        f = FootTriangulator(self.cfg.stance)
+        f.load_state_dict(d)
+        return f
 
     def flush_pending(self) -> None:
         """Drop rows of tracks that never got confirmed (end of video)."""
