@@ -69,7 +69,8 @@ class StanceConfig:
     body_gate: float = 0.12  # relative to the distance (validation as above: 0.08 -> 372.2)
     body_gate_min: float = 0.15  # m
     # m: the RMS spread of the tracked body's foot point over the run: a foot the body has
-    # swinging is not standing, whatever its rays fit (validation as above: 0.2 -> 368.4)
+    # swinging is not standing, whatever its rays fit (validation as above: 0.2 -> 368.4; the
+    # spread across the ray only, 0.08 -> 369.0)
     body_still: float = 0.08
 
 
