@@ -51,7 +51,10 @@ class StanceConfig:
     # camera sequences of val_000-015, G-MPJPE, with min_parallax_deg 6): 10 -> 378.8, 8 -> 365.6,
     # 6 -> 371.8
     gate_px: float = 8.0
-    min_frames: int = 6
+    min_frames: int = 6  # (validation as below: 4 -> 365.6, the same: the parallax asks for more)
+    # a still foot's run is emitted and restarted at this length. Validation as above: 60 ->
+    # 365.6, 30 -> 370.3, 20 -> 361.7, 15 -> 369.7 (within the sweep's noise), 10 -> 380.7 (no
+    # run reaches the parallax)
     max_frames: int = 60
     max_sigma: float = 0.5  # m: the largest 1-σ (any direction) of an emitted point
     min_range: float = 0.3  # m: an emitted point lies at least this far in front of every camera
