@@ -159,7 +159,9 @@ class WorldContext:
     """What the world root filter needs besides the networks: the body model (the feet's offset
     from the pelvis) and the ground plane in the filter's world coordinates (None: no ground,
     or not yet). Each step leaves here, for its rows: ``root_cov`` (B,3,3) the root position's
-    full covariance in the camera frame, and ``evidence`` (rows, up axes (n,3), lowest foot
+    full covariance in the camera frame, ``foot_offsets`` (B,6,3) the sole points'
+    (``body.joints.FOOT_IDS``) offsets from the pelvis in W as the posteriors have them (for
+    the stance points, ``models.stance``), and ``evidence`` (rows, up axes (n,3), lowest foot
     points (n,3) in W) of the observed persons, placed at the image prior's root (for a
     :class:`~glopro_cli.models.ground.GroundEstimator`; None without a world frame)."""
 
@@ -170,6 +172,7 @@ class WorldContext:
     # (validation: −1.1 m along the ray on a person, test G-MPJPE 1198 mm against 569 before)
     depth_bias: bool = False
     root_cov: torch.Tensor | None = None
+    foot_offsets: torch.Tensor | None = None
     evidence: tuple | None = None
 
 
@@ -291,6 +294,7 @@ def _world_root(model, state, xi_I, xi_M, observed, valid, T_k, post, cfg: Filte
     j = joints45(world.body, pose_chain(world.body, m))
     R = T[:, :3, :3]
     off_W = (j[:, list(FOOT_IDS)] - j[:, :1]) @ R.transpose(1, 2)  # (B,6,3)
+    world.foot_offsets = off_W
     up_W = (R @ quat_to_rotmat(m.q_CH))[:, :, 1]  # the body's y axis
     ground = world.ground if use_world else None
     normal = ground.normal.to(off_W.dtype).expand_as(up_W) if ground is not None else up_W

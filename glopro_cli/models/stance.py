@@ -128,8 +128,8 @@ class FootTriangulator:
     ) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """One observed frame: ``keypoints`` (33,3) px and confidence, the camera pose T_WC
         (4,4), the intrinsic matrix K (3,3), and ``body_W`` (4,3) where the tracked body has
-        the four foot points (:data:`FOOT_LANDMARKS`' counterparts) in W. Returns the ground
-        points of the runs that ended."""
+        the four foot points (:data:`BODY_POINTS`) in W. Returns the stance points of the runs
+        that ended: (the landmark's index in :data:`FOOT_LANDMARKS`, X (3,), Σ (3,3))."""
         out = []
         focal = self.focal = float(0.5 * (K[0, 0] + K[1, 1]))
         Kinv = np.linalg.inv(K)

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from ..body.joints import FOOT_IDS
 from ..body.lbs import joints45, pose_chain
 from ..body.model import BodyModel
 from ..body.state import ErrSlices
@@ -133,7 +134,7 @@ class Track:
     vanished: int = 0  # unobserved frames in view and unoccluded since the last observation
     profile: Profile | None = None  # what re-identifies it (tracking.reid), from its observed frames
     emitted_logvar: torch.Tensor | None = None  # (1,85) the last emitted (calibrated) row's
-    stance: FootTriangulator | None = None  # its still feet, for the ground (models.stance)
+    stance: FootTriangulator | None = None  # its still feet, measured by its root filter (models.stance)
 
 
 class Tracker:
@@ -268,7 +269,7 @@ class Tracker:
             )
             root_cov = self.world.root_cov
             self._add_ground_evidence([t.confirmed for t in live])
-            feet_W = self._foot_points(post, T_k)
+            feet = self.world.foot_offsets
             pred_rows = [r for r in range(L) if bool(valid[r]) and r not in det_of]
             boxes = dict(zip(pred_rows, self._predicted_2d(post.map(lambda a: a[pred_rows]))[1])) if pred_rows else {}
             for r, t in enumerate(live):
@@ -285,7 +286,7 @@ class Tracker:
                 if r in det_of:
                     d = dets[det_of[r]]
                     self._observe(t, frame, g, cov, T_k, det_apps[det_of[r]])
-                    self._triangulate(t, d, T_k, None if feet_W is None else feet_W[r])
+                    self._triangulate(t, d, T_k, None if feet is None else feet[r])
                     out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 else:
                     self._triangulate(t, None, T_k, None)
@@ -302,7 +303,7 @@ class Tracker:
                 self.model, empty, g_I, torch.ones(B, dtype=torch.bool), T_k.expand(B, 4, 4), self.cfg.filter, world=self.world
             )
             root_cov = self.world.root_cov
-            feet_W = self._foot_points(post, T_k)
+            feet = self.world.foot_offsets
             for j, di in enumerate(born):
                 t = Track(self.next_key, filt=new.rows([j]), person=dets[di].person, first_frame=frame)
                 self.next_key += 1
@@ -310,7 +311,7 @@ class Tracker:
                 g = post.map(lambda a, j=j: a[j : j + 1])
                 cov = None if root_cov is None else root_cov[j].numpy()
                 self._observe(t, frame, g, cov, T_k, det_apps[di])
-                self._triangulate(t, d, T_k, None if feet_W is None else feet_W[j])
+                self._triangulate(t, d, T_k, None if feet is None else feet[j])
                 out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 survivors.append(t)
         self.tracks = survivors
@@ -491,21 +492,14 @@ class Tracker:
         m = self.model.cfg.motion
         return self.cfg.stance.enabled and self.cfg.filter.root.enabled and m.use_world and not m.deterministic
 
-    def _foot_points(self, post: BodyGaussian, T_k: torch.Tensor) -> np.ndarray | None:
-        """Where the posteriors (B) put the stance landmarks' body points and the pelvis, in W
-        (B,5,3: the four points, then the pelvis); None when nothing triangulates."""
-        if not self._triangulates():
-            return None
-        j = joints45(self.body, pose_chain(self.body, post.mean))[:, [*BODY_POINTS, 0]].double()
-        return (j @ T_k[:3, :3].double().T + T_k[:3, 3].double()).numpy()
-
-    def _triangulate(self, t: Track, det, T_k: torch.Tensor, feet_W: np.ndarray | None) -> None:
+    def _triangulate(self, t: Track, det, T_k: torch.Tensor, foot_offsets: torch.Tensor | None) -> None:
         """The track's foot landmarks of this frame (``det``; None: unobserved) into its stance
-        runs, with where its posterior has those points and its pelvis (``feet_W`` (5,3) in W).
+        runs, with where its posterior has those points (``foot_offsets`` (6,3): the filter
+        step's sole points from the pelvis in W, placed at its root belief).
         A run that ended at an observed frame gives a stance point: a measurement of the track's
         root belief (its foot stood there up to this frame), which the next frame's filter step
         starts from."""
-        if not self._triangulates() or t.filt.root is None:
+        if not self._triangulates() or t.filt.root is None or (det is not None and foot_offsets is None):
             return
         if t.stance is None:
             t.stance = FootTriangulator(self.cfg.stance)
@@ -515,15 +509,14 @@ class Tracker:
         kp = np.array(det.keypoints, np.float64)
         kp[:, 2] *= det.presence
         kp[:, :2] = undistort_pixels(self.K, kp[:, :2])  # rays through a pinhole
-        points = t.stance.observe(kp, T_k.double().numpy(), self.K.K, feet_W[:4])
-        if not points:
-            return
         b = t.filt.root
+        off = foot_offsets[[FOOT_IDS.index(i) for i in BODY_POINTS]].to(b.x.dtype)  # (4,3)
+        body_W = (b.x[0, :3] + off).double().numpy()
+        points = t.stance.observe(kp, T_k.double().numpy(), self.K.K, body_W)
         for j, X, cov in points:
-            off = torch.as_tensor(feet_W[j] - feet_W[4], dtype=b.x.dtype)[None]
             b, _ = RF.foot_measurement(
                 b,
-                off,
+                off[j : j + 1],
                 torch.as_tensor(X, dtype=b.x.dtype)[None],
                 torch.as_tensor(cov, dtype=b.x.dtype)[None],
                 self.cfg.filter.root,

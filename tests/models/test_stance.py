@@ -1,4 +1,4 @@
-"""Ground points triangulated from stance feet (models.stance) and their weight in the ground."""
+"""Stance points triangulated from still feet (models.stance) and their measurement of the root."""
 
 import numpy as np
 import torch
