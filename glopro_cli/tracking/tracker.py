@@ -137,6 +137,10 @@ class Track:
     stance: FootTriangulator | None = None  # its still feet, measured by its root filter (models.stance)
 
 
+# the rows of the filter step's sole points (body.joints.FOOT_IDS) that the stance landmarks see
+_STANCE_ROWS = [FOOT_IDS.index(i) for i in BODY_POINTS]
+
+
 class Tracker:
     def __init__(
         self, model: GloPro, body: BodyModel, K: Intrinsics, cfg: TrackerConfig | None = None, origin: np.ndarray | None = None
@@ -289,7 +293,7 @@ class Tracker:
                     self._triangulate(t, d, T_k, None if feet is None else feet[r])
                     out += self._record(t, FrameResult(frame, True, d.bbox, d.keypoints, g, T_np, cov), self._hit(d), confirming)
                 else:
-                    self._triangulate(t, None, T_k, None)
+                    self._triangulate(t, None, T_k, None if feet is None else feet[r])
                     res = FrameResult(frame, False, boxes[r], np.zeros((33, 3)), g, T_np, cov)
                     out += self._record(t, res, False, confirming)
                 survivors.append(t)
@@ -493,26 +497,25 @@ class Tracker:
         return self.cfg.stance.enabled and self.cfg.filter.root.enabled and m.use_world and not m.deterministic
 
     def _triangulate(self, t: Track, det, T_k: torch.Tensor, foot_offsets: torch.Tensor | None) -> None:
-        """The track's foot landmarks of this frame (``det``; None: unobserved) into its stance
-        runs, with where its posterior has those points (``foot_offsets`` (6,3): the filter
-        step's sole points from the pelvis in W, placed at its root belief).
-        A run that ended at an observed frame gives a stance point: a measurement of the track's
-        root belief (its foot stood there up to this frame), which the next frame's filter step
-        starts from."""
-        if not self._triangulates() or t.filt.root is None or (det is not None and foot_offsets is None):
+        """The track's foot landmarks of this frame (``det``; None: unobserved, every run ends)
+        into its stance runs, with where its posterior has those points (``foot_offsets`` (6,3):
+        the filter step's sole points from the pelvis in W, placed at its root belief).
+        A run that ended gives a stance point: a measurement of the track's root belief (its
+        foot stood there up to this frame), which the next frame's filter step starts from."""
+        if not self._triangulates() or t.filt.root is None or foot_offsets is None:
             return
         if t.stance is None:
             t.stance = FootTriangulator(self.cfg.stance)
-        if det is None:
-            t.stance.miss()  # the runs end; without this frame's body there is nothing to tie them to
-            return
-        kp = np.array(det.keypoints, np.float64)
-        kp[:, 2] *= det.presence
-        kp[:, :2] = undistort_pixels(self.K, kp[:, :2])  # rays through a pinhole
         b = t.filt.root
-        off = foot_offsets[[FOOT_IDS.index(i) for i in BODY_POINTS]].to(b.x.dtype)  # (4,3)
-        body_W = (b.x[0, :3] + off).double().numpy()
-        points = t.stance.observe(kp, T_k.double().numpy(), self.K.K, body_W)
+        off = foot_offsets[_STANCE_ROWS].to(b.x.dtype)  # (4,3)
+        if det is None:
+            points = t.stance.miss()
+        else:
+            kp = np.array(det.keypoints, np.float64)
+            kp[:, 2] *= det.presence
+            kp[:, :2] = undistort_pixels(self.K, kp[:, :2])  # rays through a pinhole
+            body_W = (b.x[0, :3] + off).double().numpy()
+            points = t.stance.observe(kp, T_k.double().numpy(), self.K.K, body_W)
         for j, X, cov in points:
             b, _ = RF.foot_measurement(
                 b,
