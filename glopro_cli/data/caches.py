@@ -26,7 +26,7 @@ def _build_missing(
     """Build every sequence of ``splits`` whose cache file (``cached(name)``) is missing; a cache
     that exists is kept (delete it to rebuild). Returns how many were built; no sequence in
     any of ``splits`` is an error (a wrong split name would otherwise build nothing, silently)."""
-    splits = list(splits)
+    splits = list(dict.fromkeys(splits))  # a split named twice (train_split = val_split) is built once
     files = [f for s in splits for f in sequence_files(root, s)]
     if not files:
         where = ", ".join(f"sequenceFiles/{s}/" for s in splits)

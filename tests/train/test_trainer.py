@@ -29,6 +29,12 @@ def test_preparing_splits_that_hold_no_sequence_is_an_error_not_a_silent_no_op(t
         prepare_caches(cfg, "gt")
 
 
+def test_a_split_named_as_train_and_validation_is_built_once(tmp_path):
+    tiny_splits(tmp_path, (("val", 5, 2),))
+    cfg = TrainConfig(data_root=str(tmp_path), observations="gt", train_split="val", val_split="val")
+    assert prepare_caches(cfg, "gt") == 2  # two sequences, not four builds
+
+
 @pytest.mark.parametrize("stage", ["image", "motion", "fusion"])
 def test_each_stage_trains_and_writes_a_loadable_checkpoint(stage, tiny_data, tmp_path):
     root, base = tiny_data
