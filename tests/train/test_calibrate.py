@@ -114,3 +114,45 @@ def test_rows_carry_the_observed_frames_their_filter_has_seen(val_and_test):
     assert rows.sum() > 20
     np.testing.assert_array_equal(pred.seen[rows], expected[rows])
     assert (pred.seen[15:25] == pred.seen[14]).all()
+
+
+def test_fit_finds_the_depth_share_of_errors_that_grow_with_the_distance():
+    """Root errors of 6 % of the distance (2-12 m) under a raw depth σ that ignores it: the fitted
+    depth share ρ takes most of the error (a variance scale alone cannot, at every distance), and
+    the 50 % and 95 % coverage of the root come out near nominal."""
+    from glopro_cli.body.state import ERR_DIM, ErrSlices
+    from glopro_cli.train.calibrate import Samples, coverage, fit_regime, mapped_logvar
+
+    gen = torch.Generator().manual_seed(0)
+    F, S = 200, ErrSlices.r_CH
+    z = 2.0 + 10.0 * torch.rand(F, generator=gen, dtype=torch.float64)
+    r = torch.stack([torch.zeros_like(z), torch.zeros_like(z), z], -1)
+    er = torch.randn(F, 3, generator=gen, dtype=torch.float64) * torch.tensor([0.02, 0.02, 0.0], dtype=torch.float64)
+    er[:, 2] = 0.06 * z * torch.randn(F, generator=gen, dtype=torch.float64)
+    logvar = torch.full((F, ERR_DIM), math.log(0.02**2), dtype=torch.float64)
+    dxi = torch.zeros(F, ERR_DIM, dtype=torch.float64)
+    dxi[:, S] = er
+    J = torch.zeros(F, 4, 3, ERR_DIM)  # four joints that move with the root alone
+    J[..., S] = torch.eye(3)
+    x = Samples(
+        logvar,
+        dxi,
+        J,
+        er[:, None, :].expand(F, 4, 3).clone(),
+        r,
+        torch.diag_embed(logvar[:, S].exp()),
+        torch.zeros(F, dtype=torch.float64),
+    )
+
+    def root_coverage(params):
+        a, s, c, k, g, rho = (torch.as_tensor(p, dtype=torch.float64) for p in params)
+        lv = mapped_logvar(x.logvar, x.r, a, s, c, k, g, x.h, rho)
+        chi2 = (er**2 / lv[:, S].exp()).sum(-1)
+        return coverage(chi2, 3, (0.5, 0.95))
+
+    with_share = fit_regime(x, free_slope=False, evidence=False, depth_share=None, steps=100)  # fitted
+    without = fit_regime(x, free_slope=False, evidence=False, depth_share=0.0, steps=100)
+    assert without[5] == 0.0 and 0.04 < with_share[5] < 0.08
+    cov, cov0 = root_coverage(with_share), root_coverage(without)
+    assert abs(float(cov[0]) - 0.5) < 0.08 and abs(float(cov[1]) - 0.95) < 0.03
+    assert abs(float(cov[0]) - 0.5) + abs(float(cov[1]) - 0.95) < abs(float(cov0[0]) - 0.5) + abs(float(cov0[1]) - 0.95)
