@@ -50,3 +50,22 @@ def test_feet_height_on_stance_frames_only():
     pred[:, 0, 1] = -0.15  # 15 cm below the ground
     pred[10:, 0, 1] = 1.0  # off the ground while moving: does not count
     assert abs(W.feet_height(pred, gt, np.array([0, 1.0, 0])) + 150) < 1e-6
+
+
+def test_the_summary_weighs_the_reference_columns_like_the_model_s_unobserved_column():
+    """The standing-still and constant-velocity columns are means over the same unobserved frames
+    as G-MPJPE_unobserved, so the summary weighs all three by the unobserved frame counts (a
+    track with 290 frames and 10 unseen must not outweigh one with 100 unseen)."""
+    import pandas as pd
+
+    from glopro_cli.eval.report import _frame_mean, _weight_column
+
+    t = pd.DataFrame({"frames": [300, 300], "observed_frames": [290, 200]})
+    t["unobserved_frames"] = t["frames"] - t["observed_frames"]
+    t["G-MPJPE_unobserved"] = [100.0, 500.0]
+    t["G-MPJPE_unobserved_still"] = [100.0, 500.0]
+    t["G-MPJPE_unobserved_constvel"] = [100.0, 500.0]
+    means = {c: _frame_mean(t, c, _weight_column(c, t)) for c in t.columns[3:]}
+    assert means["G-MPJPE_unobserved"] == means["G-MPJPE_unobserved_still"] == means["G-MPJPE_unobserved_constvel"]
+    assert abs(means["G-MPJPE_unobserved"] - (10 * 100 + 100 * 500) / 110) < 1e-9
+    assert _weight_column("coverage95_observed", t) == "observed_frames" and _weight_column("G-MPJPE", t) == "frames"
