@@ -212,11 +212,12 @@ def _frame_mean(d: pd.DataFrame, column: str, weight: str) -> float:
 
 def _weight_column(column: str, table: pd.DataFrame) -> str:
     """The frame count a summary mean of ``column`` is weighted by: a column over the observed,
-    unobserved or sampled frames (its name ends in the regime, or names it before a reference
-    predictor's suffix: ``G-MPJPE_unobserved_still``) by their count, else every frame."""
-    for suffix in ("_unobserved", "_observed", "_sampled"):
-        if (column.endswith(suffix) or f"{suffix}_" in column) and f"{suffix[1:]}_frames" in table:
-            return f"{suffix[1:]}_frames"
+    unobserved or sampled frames (its name has the regime as a word: ``coverage95_observed``,
+    ``G-MPJPE_unobserved_still``) by their count, else every frame."""
+    words = column.split("_")
+    for regime in ("unobserved", "observed", "sampled"):
+        if regime in words and f"{regime}_frames" in table:
+            return f"{regime}_frames"
     return "frames"
 
 

@@ -21,15 +21,8 @@ frames to 282 and 5.1 after 200: the posterior narrows and the error does not. T
 variance is added along the viewing ray, in each regime's proportion ``k`` ≥ 0: ``σ'²_x += k (x/z)² σ'²_z`` (likewise y). A monocular depth error moves the root along
 its ray, so for a person off the optical axis it is also a lateral error (measured on validation:
 the x error correlates 0.95 with (x/z)·(depth error)); Σ is diagonal, so this is the most of that
-correlation a variance can carry. Before that, a depth variance proportional to the distance is
-added, in each regime's share ``ρ`` ≥ 0: ``σ'²_z += (ρ z)²``. One view's depth error is a
-person's stature error, a share of the distance that no number of frames shrinks, while the
-filter's depth variance narrows with every fused frame and every ground measurement (measured on
-the 48 validation sequences: the observed frames outside the joints' 95 % region are mostly
-whole tracks whose depth error is 1.5-3.6 calibrated σ; over the tracks, that fraction
-correlates 0.84 with |depth error| / σ_z). The shipped map has ρ = 0: on held-out validation
-folds it bought little (``train/calibrate.py``, ``DEPTH_SHARE``). The identity (a = 0, s = 1, γ = 0, k = 0, ρ = 0) is
-what a checkpoint without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
+correlation a variance can carry. The identity (a = 0, s = 1, γ = 0, k = 0) is what a checkpoint
+without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
 (``train/calibrate.py``).
 """
 
@@ -75,8 +68,8 @@ def _ones(n: int, value: float) -> list[list[float]]:
 
 @dataclass
 class VarianceCalibration:
-    """offset, slope, pivot, evidence: (regimes, blocks) nested lists (a, s, c, γ above); ray,
-    depth_share: (regimes,) the k and ρ above; ``fitted_on``: what the fit saw and reached (split, sequences,
+    """offset, slope, pivot, evidence: (regimes, blocks) nested lists (a, s, c, γ above); ray:
+    (regimes,) the k above; ``fitted_on``: what the fit saw and reached (split, sequences,
     figures), for the model card."""
 
     edges: tuple[int, ...] = EDGES
@@ -86,7 +79,6 @@ class VarianceCalibration:
     ray: list[float] = field(default_factory=lambda: [0.0] * len(EDGES))
     fitted_on: dict = field(default_factory=dict)
     evidence: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))  # γ (regimes, blocks)
-    depth_share: list[float] = field(default_factory=lambda: [0.0] * len(EDGES))  # ρ (regimes,)
 
     @property
     def is_identity(self) -> bool:
@@ -95,7 +87,6 @@ class VarianceCalibration:
             and all(s == 1.0 for r in self.slope for s in r)
             and all(k == 0.0 for k in self.ray)
             and all(y == 0.0 for r in self.evidence for y in r)
-            and all(p == 0.0 for p in self.depth_share)
         )
 
     def regime(self, misses: torch.Tensor) -> torch.Tensor:
@@ -111,12 +102,10 @@ class VarianceCalibration:
             return g
         r = self.regime(misses)
         params = (
-            torch.as_tensor(x, dtype=g.logvar.dtype)[r]
-            for x in (self.offset, self.slope, self.pivot, self.ray, self.evidence, self.depth_share)
+            torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray, self.evidence)
         )
-        a, s, c, k, gamma, rho = params
         h = evidence_feature(torch.as_tensor(seen, dtype=g.logvar.dtype).reshape(-1))
-        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), a, s, c, k, gamma, h, rho))
+        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params, h))
 
     def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, seen: int, root_cov=None, last=None, growth: float = 0.0):
         """:meth:`apply` for one emitted row (``seen``: its track's observed frames so far), and
@@ -147,7 +136,6 @@ class VarianceCalibration:
             "ray": self.ray,
             "evidence": self.evidence,
             "evidence_frames": EVIDENCE_FRAMES,
-            "depth_share": self.depth_share,
             "fitted_on": self.fitted_on,
         }
 
@@ -162,8 +150,7 @@ class VarianceCalibration:
         if float(d.get("evidence_frames", EVIDENCE_FRAMES)) != EVIDENCE_FRAMES:
             raise ValueError(f"calibration evidence_frames {d['evidence_frames']} is not {EVIDENCE_FRAMES}")
         evidence = d.get("evidence", _ones(len(edges), 0.0))  # a calibration from before the term: none
-        share = d.get("depth_share", [0.0] * len(edges))  # likewise
-        return cls(edges, d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}), evidence, share)
+        return cls(edges, d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}), evidence)
 
 
 def evidence_feature(seen: torch.Tensor) -> torch.Tensor:
@@ -171,21 +158,19 @@ def evidence_feature(seen: torch.Tensor) -> torch.Tensor:
     return torch.log1p(seen.clamp_min(0) / EVIDENCE_FRAMES)
 
 
-def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma, h, rho=0.0) -> torch.Tensor:
+def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma, h) -> torch.Tensor:
     """The map of the module docstring, differentiable in its parameters: logvar (B,85), r_CH
-    (B,3) the root means; a, s, c, gamma (B,blocks) or (blocks,); k, rho (B,) or scalars; h (B,)
+    (B,3) the root means; a, s, c, gamma (B,blocks) or (blocks,); k (B,) or a scalar; h (B,)
     the evidence feature (:func:`evidence_feature`)."""
     B = logvar.shape[0]
     # each block's parameters spread over its dimensions (BLOCKS tile the 85 in order)
     a, s, c, gamma = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c, gamma))
-    k, rho = (torch.as_tensor(x, dtype=logvar.dtype).expand(B) for x in (k, rho))
+    k = torch.as_tensor(k, dtype=logvar.dtype).expand(B)
     out = c + a + s * (logvar - c) + gamma * torch.as_tensor(h, dtype=logvar.dtype).reshape(B, 1)
     r = ErrSlices.r_CH.start
-    z = r_CH[:, 2:3].abs().clamp_min(0.1)
-    depth = out[:, r + 2 : r + 3].exp() + (rho[:, None] * z) ** 2  # the stature share of the distance
-    tan2 = (r_CH[:, :2] / z) ** 2  # (x/z)², (y/z)² of the ray
-    lateral = out[:, r : r + 2].exp() + k[:, None] * tan2 * depth
-    return torch.cat([out[:, :r], lateral.log(), depth.log(), out[:, r + 3 :]], -1)
+    tan2 = (r_CH[:, :2] / r_CH[:, 2:3].abs().clamp_min(0.1)) ** 2  # (x/z)², (y/z)² of the ray
+    lateral = out[:, r : r + 2].exp() + k[:, None] * tan2 * out[:, r + 2 : r + 3].exp()
+    return torch.cat([out[:, :r], lateral.log(), out[:, r + 2 :]], -1)
 
 
 def full_root_cov(logvar: torch.Tensor, root_cov: torch.Tensor | None = None) -> torch.Tensor:

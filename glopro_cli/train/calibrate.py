@@ -8,9 +8,7 @@ that the χ²₃ coverage of the 45 propagated 3D joints and of the root positio
 nominal levels 10 ... 99 %, each gap weighed by how far that level may be off (and, with
 a smaller weight, the coverage of each block's own error-state χ², which ties the blocks down
 separately). Each block also gets its evidence weight γ (the variance grows with the frames the
-filter has observed the person in: the filter's certainty grows faster than its accuracy), and
-each regime the depth share ρ (a depth variance of (ρ z)², which no evidence shrinks; fixed at
-``DEPTH_SHARE``, or fitted). A
+filter has observed the person in: the filter's certainty grows faster than its accuracy). A
 plain variance scale per block (with the viewing-ray and evidence terms) is tried first; where it
 cannot bring both the 50 % and the 95 % joint coverage within tolerance, the slope of the monotone
 map is freed too.
@@ -66,15 +64,6 @@ MAX_SLOPE = 4.0  # the monotone map's slope stays in 1/MAX_SLOPE .. MAX_SLOPE
 BLOCK_WEIGHT = 0.1  # weight of each block's own coverage (the 23 θ joints share one) against the joints' and the root's
 TAU = 0.05  # width of the smooth step (in log χ²) of the differentiable coverage
 DOF = {"betas": 10, "r_x": 1, "r_y": 1, "r_z": 1}  # of each block's own χ² (θ joints, q_CH: 3)
-RHO_START = -3.9  # softplus⁻¹ of the depth share ρ a fit of it starts from (0.02: 2 % of the distance)
-# the depth share ρ of every regime (0: none; None: fitted per regime with the rest). 4-fold
-# cross-validation by sequence on the 48 validation sequences (joints' coverage 50 / 95 % and χ²
-# mean, pooled over the held-out folds, observed | unobserved): ρ = 0: 0.570 / 0.915, 4.10 |
-# 0.577 / 0.872, 3.95; ρ = 0.06: 0.587 / 0.919, 4.19 | 0.578 / 0.876, 3.99, with the worst
-# fold's observed 95 % 0.828 -> 0.856 and the others' the same or lower. Fitted, ρ comes out
-# 0.01-0.06 and leaves the worst fold as it was (0.405 / 0.832): each fit covers its own
-# sequences' depth errors with the other terms. Neither gain is worth the wider 50 % region
-DEPTH_SHARE = 0.0
 
 
 @dataclass
@@ -258,17 +247,9 @@ def initial_evidence(x: Samples) -> torch.Tensor:
     return torch.tensor(out, dtype=torch.float64).clamp(-1.0, 2.0)
 
 
-def fit_regime(
-    x: Samples,
-    free_slope: bool,
-    evidence: bool = True,
-    depth_share: float | None = DEPTH_SHARE,
-    steps: int = STEPS,
-    seed: int = 0,
-) -> tuple:
-    """(offset, slope, pivot) per block, the ray weight k, (``evidence``, else 0) each block's
-    evidence weight γ and the depth share ρ (``depth_share``; None: fitted too) minimising
-    :func:`objective` on (a subsample of) ``x``."""
+def fit_regime(x: Samples, free_slope: bool, evidence: bool = True, steps: int = STEPS, seed: int = 0) -> tuple:
+    """(offset, slope, pivot) per block, the ray weight k and (``evidence``, else 0) each block's
+    evidence weight γ minimising :func:`objective` on (a subsample of) ``x``."""
     gen = torch.Generator().manual_seed(seed)
     fit = x.rows(torch.randperm(len(x), generator=gen)[:FIT_FRAMES]) if len(x) > FIT_FRAMES else x
     a0, c = initial_offsets(fit)
@@ -278,32 +259,26 @@ def fit_regime(
     gamma = g0.clone().requires_grad_(True)
     u = torch.zeros(len(BLOCKS), dtype=torch.float64, requires_grad=True)  # the slope, monotone, in 1/4 .. 4
     v = torch.tensor(-2.0, dtype=torch.float64, requires_grad=True)  # k = softplus(v) >= 0
-    w = torch.tensor(RHO_START, dtype=torch.float64, requires_grad=True)  # ρ = softplus(w) >= 0
-    free = [a, v] + ([u] if free_slope else []) + ([gamma] if evidence else []) + ([w] if depth_share is None else [])
-    opt = torch.optim.Adam(free, lr=0.05)
-    softplus = torch.nn.functional.softplus
+    opt = torch.optim.Adam([a, v] + ([u] if free_slope else []) + ([gamma] if evidence else []), lr=0.05)
     for _ in range(steps):
         opt.zero_grad()
-        rho = softplus(w) if depth_share is None else depth_share
-        lv = mapped_logvar(fit.logvar, fit.r, a, _slope(u), c, softplus(v), gamma, fit.h, rho)
+        lv = mapped_logvar(fit.logvar, fit.r, a, _slope(u), c, torch.nn.functional.softplus(v), gamma, fit.h)
         loss = objective(fit, lv)
         loss.backward()
         opt.step()
     s = _slope(u) if free_slope else torch.ones_like(u)
-    k = float(softplus(v.detach()))
-    rho = float(softplus(w.detach())) if depth_share is None else float(depth_share)
-    return a.detach().tolist(), s.detach().tolist(), c.tolist(), k, gamma.detach().tolist(), rho
+    k = float(torch.nn.functional.softplus(v.detach()))
+    return a.detach().tolist(), s.detach().tolist(), c.tolist(), k, gamma.detach().tolist()
 
 
 def _slope(u: torch.Tensor) -> torch.Tensor:
     return torch.exp(math.log(MAX_SLOPE) * torch.tanh(u))
 
 
-def figures(x: Samples, a, s, c, k, gamma, rho) -> dict[str, float]:
+def figures(x: Samples, a, s, c, k, gamma) -> dict[str, float]:
     """Validation figures of a fitted map: joint and root coverage at 50/95 %, χ² mean."""
     with torch.no_grad():
-        a, s, c, k, gamma, rho = (torch.as_tensor(p, dtype=torch.float64) for p in (a, s, c, k, gamma, rho))
-        lv = mapped_logvar(x.logvar, x.r, a, s, c, k, gamma, x.h, rho)
+        lv = mapped_logvar(x.logvar, x.r, *(torch.as_tensor(p, dtype=torch.float64) for p in (a, s, c, k, gamma)), x.h)
         parts = chi2_parts(x, lv)
     out = {"frames": len(x), "chi2_mean": float(parts["joints"].mean())}
     for name in ("joints", "root"):
@@ -316,12 +291,9 @@ def meets_targets(f: dict) -> bool:
     return all(abs(f[f"joints{round(lvl * 100)}"] - lvl) <= tol for lvl, tol in TOLERANCE.items())
 
 
-def fit(
-    per_track: list, edges=None, evidence: bool = True, depth_share: float | None = DEPTH_SHARE, log=print
-) -> VarianceCalibration:
+def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> VarianceCalibration:
     """The calibration of the posteriors ``per_track`` [(BodyGaussian, BodyState, misses,
-    root_cov, seen)]; ``evidence`` False: no evidence term (γ = 0); ``depth_share`` the depth
-    share ρ of every regime (None: fitted per regime with the rest)."""
+    root_cov, seen)]; ``evidence`` False: no evidence term (γ = 0)."""
     body = load_body_model()
     cal = VarianceCalibration() if edges is None else VarianceCalibration(edges=tuple(edges))
     regimes: dict[int, list] = {}
@@ -333,7 +305,7 @@ def fit(
             m = torch.as_tensor(r == i)
             regimes.setdefault(int(i), []).append((g.map(lambda a, m=m: a[m]), gt.map(lambda a, m=m: a[m]), R[m], seen[m]))
     n_b = len(BLOCKS)
-    identity = ([0.0] * n_b, [1.0] * n_b, [0.0] * n_b, 0.0, [0.0] * n_b, 0.0)
+    identity = ([0.0] * n_b, [1.0] * n_b, [0.0] * n_b, 0.0, [0.0] * n_b)
     params, report = [], {}
     for i, name in enumerate(regime_names(cal.edges)):
         items = regimes.get(i, [])
@@ -347,20 +319,20 @@ def fit(
         gt = BodyState.cat([it[1] for it in items]).map(lambda a: a.double())
         x = samples_of(body, g, gt, torch.cat([it[2] for it in items]), torch.cat([it[3] for it in items]))
         before = figures(x, *identity)
-        best, kind = fit_regime(x, free_slope=False, evidence=evidence, depth_share=depth_share), "scale"
+        best, kind = fit_regime(x, free_slope=False, evidence=evidence), "scale"
         f = figures(x, *best)
         if not meets_targets(f):
-            other = fit_regime(x, free_slope=True, evidence=evidence, depth_share=depth_share)
+            other = fit_regime(x, free_slope=True, evidence=evidence)
             f2 = figures(x, *other)
             if _gap(f2) < _gap(f):
                 best, f, kind = other, f2, "monotone map"
         params.append(best)
-        report[name] = {"map": kind, "before": before, "after": f, "depth_share": best[5]}
+        report[name] = {"map": kind, "before": before, "after": f}
         log(
             f"calibrate: {name}: {len(x)} frames, {kind}; joints cov50 {before['joints50']:.3f} -> {f['joints50']:.3f}, "
             f"cov95 {before['joints95']:.3f} -> {f['joints95']:.3f}; root cov95 {before['root95']:.3f} -> {f['root95']:.3f}"
         )
-    cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence, cal.depth_share = (list(p) for p in zip(*params))
+    cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence = (list(p) for p in zip(*params))
     cal.fitted_on = {"regimes": report}
     return cal
 

@@ -42,27 +42,6 @@ def test_map_scales_each_block_and_keeps_the_mean():
     assert torch.equal(out.mean.r_CH, g.mean.r_CH)
 
 
-def test_depth_share_adds_a_variance_proportional_to_the_distance_and_its_ray_share_sideways():
-    """σ'²_z += (ρ z)², then the ray term carries the widened depth variance into the lateral axes;
-    ρ = 0 (a calibration from before the term) leaves the map as it was."""
-    cal = VarianceCalibration()
-    cal.depth_share[0] = 0.05
-    cal.ray[0] = 1.0
-    g = BodyGaussian(BodyState.neutral(2, depth=4.0), torch.full((2, ERR_DIM), -8.0))
-    g.mean.r_CH[1] = torch.tensor([2.0, 0.0, 8.0])  # off the axis, twice as far
-    out = cal.apply(g, torch.tensor([0, 0]), torch.tensor([0, 0]))
-    S, v = ErrSlices, math.exp(-8.0)
-    depth = v + (0.05 * g.mean.r_CH[:, 2]) ** 2
-    torch.testing.assert_close(out.var[:, S.r_CH][:, 2], depth)
-    torch.testing.assert_close(out.var[:, S.r_CH][:, 0], v + (g.mean.r_CH[:, 0] / g.mean.r_CH[:, 2]) ** 2 * depth)
-    torch.testing.assert_close(out.var[:, S.r_CH][:, 1], v + (g.mean.r_CH[:, 1] / g.mean.r_CH[:, 2]) ** 2 * depth)
-    torch.testing.assert_close(out.logvar[:, S.betas], g.logvar[:, S.betas])
-    old = cal.to_dict()
-    del old["depth_share"]
-    assert VarianceCalibration.from_dict(old).depth_share == [0.0] * 4
-    assert VarianceCalibration.from_dict(cal.to_dict()).depth_share == cal.depth_share
-
-
 def test_evidence_term_widens_a_long_track_s_variances_by_its_observed_frames():
     """γ log(1 + n / n₀): the filter's accumulated certainty is discounted with the frames it
     has observed the person in; a block with γ = 0 and a new track (n = 0) are untouched."""
