@@ -8,7 +8,7 @@ from pathlib import Path
 
 from ..errors import GloProError
 from ..io.threedpw import read_3dpw
-from .observations import build_crops, build_observations, cache_path, crops_path
+from .observations import build_crops, build_observations, cache_is_current, cache_path, crops_path
 from .sequences import sequence_files
 
 # progress(label, total) -> advance(): called once per built sequence
@@ -18,20 +18,20 @@ Progress = Callable[[str, int], Callable[[], None]]
 def _build_missing(
     root: Path,
     splits: Iterable[str],
-    cached: Callable[[str], Path],
+    cached: Callable[[str], bool],
     build: Callable[[Path], object],
     label: str,
     progress: Progress | None,
 ) -> int:
-    """Build every sequence of ``splits`` whose cache file (``cached(name)``) is missing; a cache
-    that exists is kept (delete it to rebuild). Returns how many were built; no sequence in
+    """Build every sequence of ``splits`` whose cache is missing (``cached(name)`` false); a
+    current cache is kept (delete it to rebuild). Returns how many were built; no sequence in
     any of ``splits`` is an error (a wrong split name would otherwise build nothing, silently)."""
     splits = list(dict.fromkeys(splits))  # a split named twice (train_split = val_split) is built once
     files = [f for s in splits for f in sequence_files(root, s)]
     if not files:
         where = ", ".join(f"sequenceFiles/{s}/" for s in splits)
         raise GloProError(f"no sequences in {where}: nothing to prepare (--set train_split=NAME picks another split)", root)
-    todo = [f for f in files if not cached(read_3dpw(f).name).is_file()]
+    todo = [f for f in files if not cached(read_3dpw(f).name)]
     if not todo:
         return 0
     advance = progress(label, len(todo)) if progress else (lambda: None)
@@ -51,7 +51,7 @@ def ensure_observations(root: Path, splits: Iterable[str], source: str, seed: in
     return _build_missing(
         root,
         splits,
-        lambda name: cache_path(root, source, name),
+        lambda name: cache_is_current(cache_path(root, source, name), source),
         lambda f: build_observations(f, source, detector, seed=seed),
         f"observations ({source})",
         progress,
@@ -70,7 +70,7 @@ def ensure_crops(
     return _build_missing(
         root,
         splits,
-        lambda name: crops_path(root, name, size),
+        lambda name: crops_path(root, name, size).is_file(),
         lambda f: build_crops(f, size, every=every, source=source),
         f"crops ({size} px)",
         progress,

@@ -1,7 +1,10 @@
 """Per-person 2D observations of training sequences, cached beside the data:
 ``<root>/observations/<source>/<sequence>.npz`` with arrays over (persons P, frames N):
 ``kp (P,N,33,2)`` px, ``kp_cov (P,N,33,2,2)`` px², ``conf (P,N,33)``, ``bbox (P,N,4)``,
-``found (P,N)``. Sources:
+``found (P,N)``, ``world (P,N,33,3)`` the landmark model's metric 3D landmarks (m, hip-centred,
+the image's axes; NaN where there are none: the ``gt`` source and frames without a detection).
+A ``landmarks`` or ``detector`` cache written before the world landmarks were kept lacks
+``world``; it counts as missing and is rebuilt (:func:`cache_is_current`). Sources:
 
 - ``landmarks`` (the default): each GT person is localised from its ``poses2d`` (the 3DPW "GT
   boxes" protocol), and the real BlazePose landmark model measures the 33 landmarks and their
@@ -43,18 +46,44 @@ class TrackObservations:
     conf: np.ndarray
     bbox: np.ndarray
     found: np.ndarray
+    world: np.ndarray | None = None  # (N,33,3), NaN rows where there are none
     _inputs: ImageInput | None = None
 
     def inputs(self, K: Intrinsics) -> ImageInput:
         """ImageInput (N) for all frames (rows without a detection hold a placeholder)."""
         if self._inputs is None:
             box = np.where(self.found[:, None], self.bbox, [K.cx - 50, K.cy - 50, K.cx + 50, K.cy + 50])
-            self._inputs = lift_input(self.kp, self.kp_cov + 1e-3 * np.eye(2), self.conf, box, K)
+            self._inputs = lift_input(self.kp, self.kp_cov + 1e-3 * np.eye(2), self.conf, box, K, world=self.world)
         return self._inputs
 
 
 def cache_path(root: str | Path, source: str, name: str) -> Path:
     return Path(root) / "observations" / source / f"{name}.npz"
+
+
+def cache_is_current(path: Path, source: str) -> bool:
+    """Whether an observation cache exists and holds every array its source writes today (a
+    ``landmarks`` or ``detector`` cache needs ``world``)."""
+    if not path.is_file():
+        return False
+    if source not in ("landmarks", "detector"):
+        return True
+    try:
+        with np.load(path) as z:
+            return "world" in z.files
+    except (OSError, ValueError):
+        return False  # unreadable: rebuild it
+
+
+def _empty_arrays(P: int, N: int) -> dict:
+    return {
+        "kp": np.zeros((P, N, 33, 2)),
+        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
+        "conf": np.zeros((P, N, 33)),
+        "bbox": np.zeros((P, N, 4)),
+        "found": np.zeros((P, N), bool),
+        "world": np.full((P, N, 33, 3), np.nan),
+    }
 
 
 def gt_keypoint_box(poses2d: np.ndarray, min_conf: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
@@ -78,13 +107,7 @@ def gt_keypoint_box(poses2d: np.ndarray, min_conf: float = 0.5) -> tuple[np.ndar
 def gt_observations(seq: Sequence3DPW, rng: np.random.Generator) -> dict:
     """Observations from the GT 2D keypoints with noise of the nominal σ (the fallback source)."""
     P, N = seq.n_persons, seq.n_frames
-    out = {
-        "kp": np.zeros((P, N, 33, 2)),
-        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
-        "conf": np.zeros((P, N, 33)),
-        "bbox": np.zeros((P, N, 4)),
-        "found": np.zeros((P, N), bool),
-    }
+    out = _empty_arrays(P, N)
     for i in range(P):
         box, has = gt_keypoint_box(seq.poses2d[i])
         sigma = GT_KP_SIGMA * np.maximum(box[:, 3] - box[:, 1], 1.0)
@@ -111,13 +134,7 @@ def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
     the default 256 px): the synthetic people are ≥ ~120 px tall at every resolution, and on a
     1920×1080 frame this cuts the tiled pass from over a hundred detector runs to about twenty."""
     P, N = seq.n_persons, seq.n_frames
-    out = {
-        "kp": np.zeros((P, N, 33, 2)),
-        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
-        "conf": np.zeros((P, N, 33)),
-        "bbox": np.zeros((P, N, 4)),
-        "found": np.zeros((P, N), bool),
-    }
+    out = _empty_arrays(P, N)
     gt = [gt_keypoint_box(seq.poses2d[i]) for i in range(P)]
     detector.reset()
     w = int(round(2 * seq.K[0, 2]))
@@ -144,6 +161,8 @@ def detector_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
             out["conf"][i, k] = det.keypoints[:, 2] * det.presence
             out["bbox"][i, k] = det.bbox
             out["found"][i, k] = True
+            if det.world is not None:
+                out["world"][i, k] = det.world
         if progress:
             progress(1)
     return out
@@ -178,13 +197,7 @@ def landmark_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
     from ..detect.landmarks import Roi
 
     P, N = seq.n_persons, seq.n_frames
-    out = {
-        "kp": np.zeros((P, N, 33, 2)),
-        "kp_cov": np.tile(np.eye(2), (P, N, 33, 1, 1)),
-        "conf": np.zeros((P, N, 33)),
-        "bbox": np.zeros((P, N, 4)),
-        "found": np.zeros((P, N), bool),
-    }
+    out = _empty_arrays(P, N)
     for k, image in seq.frames():
         for i in range(P):
             align = gt_roi(seq.poses2d[i, k])
@@ -199,6 +212,8 @@ def landmark_observations(seq: Sequence3DPW, detector, progress=None) -> dict:
             out["conf"][i, k] = r.keypoints[:, 2] * r.presence
             out["bbox"][i, k] = np.concatenate([xy.min(0), xy.max(0)])
             out["found"][i, k] = True
+            if r.world is not None:
+                out["world"][i, k] = r.world
         if progress:
             progress(1)
     return out
@@ -228,7 +243,13 @@ def load_observations(root: str | Path, track, source: str) -> TrackObservations
     if not path.is_file():
         raise GloProError(f"no cached {source} observations; run `glopro train --prepare {source}` first", path)
     with np.load(path) as z:
-        return TrackObservations(*(z[k][track.person] for k in ("kp", "kp_cov", "conf", "bbox", "found")))
+        arrays = [z[k][track.person] for k in ("kp", "kp_cov", "conf", "bbox", "found")]
+        world = z["world"][track.person] if "world" in z.files else None
+    return TrackObservations(*arrays, world=world)
+
+
+def _no_world(x: ImageInput) -> torch.Tensor:
+    return torch.full((x.keypoints.shape[1], 3), float("nan"))
 
 
 @dataclass
@@ -251,6 +272,8 @@ class Observations:
         rows = [o.inputs(K) for o, K in zip(obs, Ks)]
         fields = ("keypoints", "kp_cov", "confidence", "log_scale", "R_VC")
         cat = ImageInput(*(torch.stack([getattr(r, f)[k] for r, k in zip(rows, frames)]) for f in fields))
+        if any(r.world is not None for r in rows):
+            cat.world = torch.stack([r.world[k] if r.world is not None else _no_world(r) for r, k in zip(rows, frames)])
         return ObservationBatch(
             torch.as_tensor(np.array([bool(o.found[k]) for o, k in zip(obs, frames)])),
             cat,

@@ -143,6 +143,7 @@ class BlazePose:
         self._lm = m.output(lambda s: len(s) == 2 and s[-1] == 39 * 5)
         self._flag = m.output(lambda s: int(np.prod(s)) == 1)
         self._heatmap = m.output(lambda s: len(s) == 4 and s[-1] == 39)
+        self._world = m.output(lambda s: len(s) == 2 and s[-1] == 39 * 3)  # metric 3D landmarks
         self.tiles = tiles
         self.max_people = max_people
         self.track_rois = track_rois
@@ -216,7 +217,8 @@ class BlazePose:
         image = _as_rgb(image_rgb)
         self.landmarker.run(roi.crop(image).astype(np.float32) * (1.0 / 255.0))
         m = self.landmarker
-        return decode_landmarks(roi, m.get(self._lm), m.get(self._heatmap), float(m.get(self._flag).reshape(-1)[0]))
+        flag = float(m.get(self._flag).reshape(-1)[0])
+        return decode_landmarks(roi, m.get(self._lm), m.get(self._heatmap), flag, m.get(self._world).reshape(-1))
 
     def __call__(self, image_rgb: np.ndarray) -> list[Detection]:
         """People in one frame (HxWx3 uint8 RGB), best first, at most ``max_people``."""
@@ -250,6 +252,7 @@ class BlazePose:
                     landmark_score=r.score,
                     support=r.support,
                     alignment=r.alignment,
+                    world=r.world,
                 )
             )
         # tracked and fresh ROIs on one person give overlapping landmark boxes: keep the surer one

@@ -20,7 +20,9 @@ class Detection:
     support: the fraction of the 33 landmarks whose heatmap is confident (``landmarks.
     LandmarkResult.support``: near 0 on things that merely look like a person; 1.0 where no
     landmark model ran);
-    person: the ground-truth person index where the source knows it (3DPW), else None.
+    person: the ground-truth person index where the source knows it (3DPW), else None;
+    world (33, 3): the landmark model's metric 3D landmarks (m, relative to the hip centre, in
+    the image's axes: x right, y down, z away from the camera), None where the source has none.
     """
 
     bbox: np.ndarray
@@ -33,3 +35,4 @@ class Detection:
     person: int | None = None
     alignment: np.ndarray | None = field(default=None, repr=False)  # (2, 2) points of the next ROI
     crop: np.ndarray | None = field(default=None, repr=False)  # (S, S, 3) uint8 virtual-camera crop, if the source has it
+    world: np.ndarray | None = field(default=None, repr=False)

@@ -12,10 +12,13 @@ Schema (version 1)::
            "score": s,                                     # in [0, 1]
            "keypoints": [[x, y, v], ... 33],               # optional; BlazePose order, v in [0, 1]
            "presence": [p, ... 33],                        # optional; in [0, 1]
-           "kp_cov": [[[a, b], [b, c]], ... 33]}]}]}       # optional; pixel², symmetric PD
+           "kp_cov": [[[a, b], [b, c]], ... 33],           # optional; pixel², symmetric PD
+           "world": [[x, y, z], ... 33]}]}]}               # optional; metres, hip-centred
 
 Missing keypoints mean "box only": all 33 get visibility 0 at the box centre. Missing presence
-copies the visibilities; a missing covariance is :func:`default_kp_cov` of the box.
+copies the visibilities; a missing covariance is :func:`default_kp_cov` of the box. ``world``
+holds the landmark model's metric 3D landmarks (relative to the hip centre, in the image's axes:
+x right, y down, z away from the camera); without it the lift model reads the 2D landmarks only.
 Pixel coordinates follow OpenCV (pixel centres at integers).
 """
 
@@ -55,6 +58,7 @@ def detection_to_json(d: Detection) -> dict:
         "keypoints": r(d.keypoints, 3),
         "presence": r(d.presence, 3),
         "kp_cov": r(d.kp_cov, 3),
+        **({} if d.world is None else {"world": r(d.world, 4)}),
     }
 
 
@@ -119,7 +123,8 @@ def _person(p, path: Path, where: str) -> Detection:
         a, b, b2, c = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 0], cov[:, 1, 1]
         if not (np.allclose(b, b2, rtol=1e-6, atol=1e-6) and (a > 0).all() and (a * c - b * b > 0).all()):
             raise GloProError("every kp_cov must be a symmetric positive-definite 2x2 matrix", path, where)
-    return Detection(bbox=bbox, score=float(score), keypoints=kps, presence=presence, kp_cov=cov)
+    world = None if p.get("world") is None else _array(p["world"], (N_KP, 3), "world", path, where)
+    return Detection(bbox=bbox, score=float(score), keypoints=kps, presence=presence, kp_cov=cov, world=world)
 
 
 def read_detections(path: str | Path) -> tuple[dict, dict[int, list[Detection]]]:

@@ -122,7 +122,9 @@ class LandmarkResult:
     keypoints (33, 3) x, y, visibility; presence (33,); kp_cov (33, 2, 2) px²;
     alignment (2, 2) landmarks 33 and 34 (hip centre and scale point, for the next ROI);
     score: the model's pose-presence flag in [0, 1]; support: the fraction of the 33 body
-    landmarks whose heatmap is confident (near 0 on things that merely look like a person).
+    landmarks whose heatmap is confident (near 0 on things that merely look like a person);
+    world (33, 3): the model's metric 3D landmarks (m, relative to the hip centre, x right, y
+    down, z away from the camera in the image's axes; None where the model has no such output).
     """
 
     keypoints: np.ndarray
@@ -131,11 +133,25 @@ class LandmarkResult:
     alignment: np.ndarray
     score: float
     support: float
+    world: np.ndarray | None = None
 
 
-def decode_landmarks(roi: Roi, raw: np.ndarray, heatmap: np.ndarray, flag: float) -> LandmarkResult:
+def world_landmarks(roi: Roi, raw_world: np.ndarray) -> np.ndarray:
+    """raw_world (117,) = 39 × (x, y, z) metres in the crop's axes -> the 33 body landmarks
+    (33, 3) in the image's axes: the crop is rotated by the ROI's angle, so x, y turn back by
+    it (the rotation part of :meth:`Roi.linear`); z, along the view, stays."""
+    w = np.asarray(raw_world, np.float64).reshape(-1, 3)[:N_BODY].copy()
+    c, s = np.cos(roi.angle), np.sin(roi.angle)
+    w[:, :2] = w[:, :2] @ np.array([[c, -s], [s, c]]).T
+    return w
+
+
+def decode_landmarks(
+    roi: Roi, raw: np.ndarray, heatmap: np.ndarray, flag: float, raw_world: np.ndarray | None = None
+) -> LandmarkResult:
     """raw (195,) = 39 × (x, y, z, visibility, presence) in crop pixels / logits; heatmap
-    (64, 64, 39) logits; flag the pose-presence probability -> :class:`LandmarkResult`."""
+    (64, 64, 39) logits; flag the pose-presence probability; raw_world (117,) the metric world
+    landmarks, if the model gives them -> :class:`LandmarkResult`."""
     lm = np.asarray(raw, np.float64).reshape(-1, 5)
     mean_cells, cov_cells, confident = heatmap_gaussians(np.asarray(heatmap[..., :N_BODY], np.float64), lm[:N_BODY, :2])
     cell = LANDMARK_INPUT / heatmap.shape[1]
@@ -146,4 +162,7 @@ def decode_landmarks(roi: Roi, raw: np.ndarray, heatmap: np.ndarray, flag: float
     J = roi.linear() * cell
     cov_img = J @ cov_cells @ J.T
     kps = np.concatenate([xy[:N_BODY], sigmoid(lm[:N_BODY, 3:4])], 1)
-    return LandmarkResult(kps, sigmoid(lm[:N_BODY, 4]), cov_img, xy[N_BODY : N_BODY + 2], float(flag), float(confident.mean()))
+    world = None if raw_world is None else world_landmarks(roi, raw_world)
+    return LandmarkResult(
+        kps, sigmoid(lm[:N_BODY, 4]), cov_img, xy[N_BODY : N_BODY + 2], float(flag), float(confident.mean()), world
+    )

@@ -7,7 +7,10 @@ V of the person's crop; R_VC maps the Gaussian back to the real camera C.
 - ``HMRImageModel``: a ResNet on the RGB crop.
 - ``LiftImageModel``: the detector's 33 landmarks with their 2D covariances and visibilities, in
   V's normalised coordinates — cheap on a CPU, and it transfers to real video because its input
-  comes from a real detector.
+  comes from a real detector. With ``world_landmarks`` it also reads the landmark model's metric
+  3D landmarks (trained on real people; issue 12, item 5), rotated into V; a detection without
+  them (a detections JSON, the ``gt`` source) is flagged and still works, since training drops
+  them at random (``world_dropout``).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from .layers import RAW_DIM, ResMLP, bounded_logvar, mean_raw, raw_to_state
 
 N_LANDMARKS = 33
 KP_FEATURES = 6  # per landmark: 2 position, confidence, 2 log-variances, correlation
+WORLD_FEATURES = N_LANDMARKS * 3 + 1  # the confidence-weighted 3D landmarks and whether they exist
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -37,6 +41,8 @@ class ImageModelConfig:
     backbone_depth: int = 18  # hmr only
     crop_size: int = 224  # hmr only
     deterministic: bool = False  # the no-cov ablation: no variances (log-variance 0)
+    world_landmarks: bool = False  # lift only: read the landmark model's metric 3D landmarks too
+    world_dropout: float = 0.2  # lift only, training: the share of rows whose 3D landmarks are hidden
 
 
 @dataclass
@@ -46,7 +52,8 @@ class ImageInput:
     keypoints (B,33,2): landmark rays (x/z, y/z) in V, divided by the person's angular size s;
     kp_cov (B,33,2,2): their covariances in the same units; confidence (B,33): visibility ×
     presence in [0,1]; log_scale (B,): log s (radians); R_VC (B,3,3); image (B,3,H,W) RGB crop
-    in [0,1] (hmr only).
+    in [0,1] (hmr only); world (B,33,3): the landmark model's metric 3D landmarks relative to the
+    hip centre in V's axes, metres (NaN rows, or None, where there are none).
     """
 
     keypoints: torch.Tensor
@@ -55,26 +62,32 @@ class ImageInput:
     log_scale: torch.Tensor
     R_VC: torch.Tensor
     image: torch.Tensor | None = None
-
-    def to(self, device) -> ImageInput:
-        return ImageInput(
-            *(
-                None if t is None else t.to(device)
-                for t in (self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)
-            )
-        )
+    world: torch.Tensor | None = None
 
     def _fields(self) -> tuple:
-        return (self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image)
+        return (self.keypoints, self.kp_cov, self.confidence, self.log_scale, self.R_VC, self.image, self.world)
+
+    def to(self, device) -> ImageInput:
+        return ImageInput(*(None if t is None else t.to(device) for t in self._fields()))
 
     def rows(self, idx) -> ImageInput:
         return ImageInput(*(None if t is None else t[idx] for t in self._fields()))
 
+    def world_or_nan(self) -> torch.Tensor:
+        """(B,33,3): the 3D landmarks, NaN where there are none."""
+        if self.world is not None:
+            return self.world
+        return torch.full((*self.keypoints.shape[:2], 3), float("nan"), dtype=self.keypoints.dtype)
+
     @staticmethod
     def cat(items: list[ImageInput]) -> ImageInput:
-        """Batches joined along the first axis (all with images or all without)."""
-        cols = list(zip(*(x._fields() for x in items)))
-        return ImageInput(*(None if c[0] is None else torch.cat(c) for c in cols))
+        """Batches joined along the first axis (all with images or all without; rows without 3D
+        landmarks get NaN ones where others have them)."""
+        cols = list(zip(*(x._fields()[:6] for x in items)))
+        out = ImageInput(*(None if c[0] is None else torch.cat(c) for c in cols))
+        if any(x.world is not None for x in items):
+            out.world = torch.cat([x.world_or_nan() for x in items])
+        return out
 
 
 class StateRegressor(nn.Module):
@@ -117,15 +130,48 @@ def keypoint_features(x: ImageInput) -> torch.Tensor:
     return f.flatten(1)
 
 
+def world_features(x: ImageInput, drop: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, 33*3 + 1) from the metric 3D landmarks: each weighted by its landmark's confidence,
+    and a last column 1 where the row has them; rows without them (or ``drop`` true) are 0."""
+    w = x.world_or_nan()
+    has = torch.isfinite(w).all(-1).all(-1)
+    if drop is not None:
+        has = has & ~drop
+    c = x.confidence.clamp(0, 1) * has[:, None]
+    w = torch.nan_to_num(w, nan=0.0, posinf=0.0, neginf=0.0) * c[..., None]
+    return torch.cat([w.flatten(1), has[:, None].to(w.dtype)], -1)
+
+
 class LiftImageModel(nn.Module):
     def __init__(self, cfg: ImageModelConfig | None = None):
         super().__init__()
         self.cfg = cfg or ImageModelConfig(kind="lift")
-        self.encoder = ResMLP(N_LANDMARKS * KP_FEATURES + 1, self.cfg.hidden, self.cfg.hidden, blocks=self.cfg.blocks)
+        d_in = N_LANDMARKS * KP_FEATURES + 1 + (WORLD_FEATURES if self.cfg.world_landmarks else 0)
+        self.encoder = ResMLP(d_in, self.cfg.hidden, self.cfg.hidden, blocks=self.cfg.blocks)
         self.regressor = StateRegressor(self.cfg.hidden, self.cfg)
 
+    def add_world_landmarks(self) -> None:
+        """Widen a model trained without the 3D landmarks to read them: their input weights
+        start at 0, so the widened model's output is the old one's until it is trained."""
+        if self.cfg.world_landmarks:
+            return
+        old = self.encoder.inp
+        new = nn.Linear(old.in_features + WORLD_FEATURES, old.out_features).to(old.weight)
+        with torch.no_grad():
+            new.weight.zero_()
+            new.weight[:, : old.in_features] = old.weight
+            new.bias.copy_(old.bias)
+        self.encoder.inp = new
+        self.cfg.world_landmarks = True
+
     def forward(self, x: ImageInput) -> BodyGaussian:
-        feat = self.encoder(torch.cat([keypoint_features(x), x.log_scale[:, None]], -1))
+        parts = [keypoint_features(x), x.log_scale[:, None]]
+        if self.cfg.world_landmarks:
+            drop = None
+            if self.training and self.cfg.world_dropout > 0:
+                drop = torch.rand(x.keypoints.shape[0], device=x.keypoints.device) < self.cfg.world_dropout
+            parts.append(world_features(x, drop))
+        feat = self.encoder(torch.cat(parts, -1))
         return self.regressor(feat, x.log_scale, x.R_VC)
 
 

@@ -355,6 +355,12 @@ def _initial_model(cfg: TrainConfig, out: Path, log) -> tuple[GloPro, int, dict 
         model.motion_model.cfg = model.cfg.motion
         model.image_model.cfg = model.cfg.image
         model.image_model.regressor.cfg = model.cfg.image
+        if cfg.model.image.world_landmarks and not model.cfg.image.world_landmarks:
+            if model.cfg.image.kind != "lift":
+                raise GloProError("world_landmarks is an input of the lift image model only", cfg.init)
+            model.image_model.add_world_landmarks()  # starts as the loaded model, learns the new input
+            model.cfg.image.world_dropout = cfg.model.image.world_dropout
+            log(f"{cfg.init}: the image model now reads the 3D landmarks too (their weights start at 0)")
     else:
         model = GloPro(cfg.model)
     if cfg.init_motion and not cfg.resume:

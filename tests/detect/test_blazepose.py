@@ -46,6 +46,14 @@ def test_astronaut_is_one_person_with_face_and_shoulders_in_place(detector):
     assert k[L["left_elbow"], 1] > ls[1] + 60 and k[L["right_elbow"], 1] > rs[1] + 60
     # the hips are below the bottom edge: she is cut off at the waist
     assert k[L["left_hip"], 1] > 450 and k[L["right_hip"], 1] > 450
+    # the metric 3D landmarks, hip-centred in the image's axes: her shoulders above the hips,
+    # her left one on the image's right, a human shoulder width apart, the nose above them
+    w = d.world
+    assert w.shape == (33, 3) and np.isfinite(w).all()
+    lw, rw = w[L["left_shoulder"]], w[L["right_shoulder"]]
+    assert lw[1] < -0.3 and rw[1] < -0.3 and lw[0] > rw[0]
+    assert 0.25 < np.linalg.norm(lw - rw) < 0.5
+    assert w[L["nose"], 1] < min(lw[1], rw[1])
 
 
 @pytest.mark.parametrize("name", ["coffee", "chelsea", "rocket", "coins", "moon", "clock"])

@@ -26,6 +26,7 @@ def _write(path, doc):
 def test_detections_json_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     frames = {0: [_det(rng), _det(rng, 100)], 3: [], 7: [_det(rng)]}
+    frames[0][1].world = rng.normal(0, 0.4, (33, 3))  # the landmark model's 3D landmarks, where it gave them
     p = tmp_path / "dets.json"
     write_detections(p, frames, 640, 480, video="clip.mp4")
     header, back = read_detections(p)
@@ -37,6 +38,9 @@ def test_detections_json_round_trip(tmp_path):
         np.testing.assert_allclose(a.presence, b.presence, atol=1e-3)
         np.testing.assert_allclose(a.kp_cov, b.kp_cov, atol=1e-3)
         assert abs(a.score - b.score) < 1e-4
+        assert (a.world is None) == (b.world is None)
+        if a.world is not None:
+            np.testing.assert_allclose(a.world, b.world, atol=1e-4)
     assert not list(tmp_path.glob(".dets.json*"))  # no temporary file left
 
 
