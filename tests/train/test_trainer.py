@@ -113,3 +113,42 @@ def test_training_skips_a_spiking_batch_and_says_so(tiny_data, tmp_path, monkeyp
     train(cfg, log=logs.append)
     assert calls["n"] == 30
     assert any("1 outlier batches skipped" in m for m in logs), logs
+
+
+def test_an_image_stage_with_3d_landmarks_widens_its_init_and_trains_the_new_input(tiny_data, tmp_path):
+    """``--set init=... --set model.image.world_landmarks=true``: the loaded lift model gains the
+    3D-landmark input (zero weights: the same output at the start), and training moves them. The
+    tiny data's observation caches get 3D landmarks here (the ``gt`` source has none), so the
+    path from the cache through the batches to the new weights is the one that runs."""
+    import dataclasses
+    import shutil
+
+    from glopro_cli.models.checkpoint import save_checkpoint
+    from glopro_cli.models.glopro import GloPro
+    from glopro_cli.models.image import WORLD_FEATURES
+
+    src, base = tiny_data
+    root = tmp_path / "data"
+    shutil.copytree(src, root)
+    rng = np.random.default_rng(0)
+    for f in (root / "observations" / "gt").glob("*.npz"):
+        with np.load(f) as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays["world"] = rng.normal(0, 0.4, (*arrays["found"].shape, 33, 3))
+        np.savez(f, **arrays)
+    torch.manual_seed(0)
+    init = tmp_path / "init.pt"
+    save_checkpoint(init, GloPro(base.model), {})
+    model_cfg = dataclasses.replace(base.model, image=dataclasses.replace(base.model.image, world_landmarks=True))
+    out = tmp_path / "image_wl.pt"
+    cfg = TrainConfig(
+        **{**base.__dict__, "data_root": str(root), "stage": "image", "init": str(init), "out": str(out), "model": model_cfg}
+    )
+    said = []
+    train(cfg, log=said.append)
+    assert any("3D landmarks" in m for m in said)
+    model, _ = load_checkpoint(out)
+    assert model.cfg.image.world_landmarks
+    w = model.image_model.encoder.inp.weight
+    assert w.shape[1] == 33 * 6 + 1 + WORLD_FEATURES
+    assert w[:, -WORLD_FEATURES:].abs().max() > 0  # the new input's weights left zero: they trained
