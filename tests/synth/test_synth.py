@@ -182,10 +182,11 @@ def test_demo_ground_truth_is_what_its_documented_command_makes(open_model):
         frames=300, persons=2, camera="follow", resolution=(640, 480), seed=7, split="test", images=False, prefix="demo"
     )
     plan = plan_sequence(open_model, cfg, 0)
-    # the rotation vectors to the last bit depend on the conversion's arithmetic (1 ulp)
+    # to the last bits the arithmetic depends on the numpy build (numpy 2.4.6 against the one the
+    # demo was made with: 1e-15 m in the camera poses, 2e-13 px in the 2D keypoints)
     np.testing.assert_allclose(plan.seq.poses, committed.poses, rtol=0, atol=1e-12)
-    assert np.array_equal(plan.seq.cam_poses, committed.cam_poses)
-    assert np.array_equal(plan.seq.poses2d, committed.poses2d)
+    np.testing.assert_allclose(plan.seq.cam_poses, committed.cam_poses, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(plan.seq.poses2d, committed.poses2d, rtol=0, atol=1e-9)
     assert (
         "glopro synth --out examples/demo --frames 300 --persons 2 --camera follow --resolution 640x480 --seed 7 --split test --prefix demo --no-images"
         in (root.parent / "README.md").read_text()
