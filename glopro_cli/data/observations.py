@@ -248,10 +248,6 @@ def load_observations(root: str | Path, track, source: str) -> TrackObservations
     return TrackObservations(*arrays, world=world)
 
 
-def _no_world(x: ImageInput) -> torch.Tensor:
-    return torch.full((x.keypoints.shape[1], 3), float("nan"))
-
-
 @dataclass
 class ObservationBatch:
     found: torch.Tensor  # (B,) bool
@@ -273,7 +269,7 @@ class Observations:
         fields = ("keypoints", "kp_cov", "confidence", "log_scale", "R_VC")
         cat = ImageInput(*(torch.stack([getattr(r, f)[k] for r, k in zip(rows, frames)]) for f in fields))
         if any(r.world is not None for r in rows):
-            cat.world = torch.stack([r.world[k] if r.world is not None else _no_world(r) for r, k in zip(rows, frames)])
+            cat.world = torch.stack([r.world_or_nan()[k] for r, k in zip(rows, frames)])
         return ObservationBatch(
             torch.as_tensor(np.array([bool(o.found[k]) for o, k in zip(obs, frames)])),
             cat,

@@ -101,7 +101,7 @@ def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs, seen=
                 continue
             kp = np.concatenate([o.kp[k], o.conf[k][:, None]], 1)  # the confidence as visibility, presence 1
             crop = crops[(tr.person, k)] if crops is not None else None
-            world = o.world[k] if o.world is not None and np.isfinite(o.world[k]).all() else None
+            world = None if o.world is None else o.world[k]  # a NaN row: none (the model's features flag it)
             dets.append(Detection(o.bbox[k], 1.0, kp, np.ones(33), o.kp_cov[k], person=p, crop=crop, world=world))
         for tid, r in tracker.step(k, dets, T_WC[k]):
             p = tracker.person_of[tid]

@@ -212,8 +212,8 @@ class Tracker:
         cov = np.stack([d.kp_cov for d in dets]) + 1e-3 * np.eye(2)
         conf = np.stack([d.keypoints[:, 2] * d.presence for d in dets])
         box = np.stack([d.bbox for d in dets])
-        world = None
-        if any(d.world is not None for d in dets):
+        world = None  # only for a model that reads them
+        if self.model.cfg.image.world_landmarks and any(d.world is not None for d in dets):
             world = np.stack([d.world if d.world is not None else np.full((33, 3), np.nan) for d in dets])
         obs = lift_input(kp, cov, conf, box, self.K, world=world)
         if self.model.cfg.image.kind == "hmr":  # the RGB crops in each person's virtual camera
