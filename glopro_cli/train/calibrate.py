@@ -100,12 +100,13 @@ def misses_of(observed: np.ndarray) -> np.ndarray:
     return out
 
 
-def collect(model, body: BodyModel, root: Path, split: str, observations: str, log=print) -> tuple[list, list[str]]:
+def collect(model, body: BodyModel, root: Path, split: str, observations: str, log=print) -> tuple[list, list[str], list[str]]:
     """Run the tracker over ``split`` (with `glopro track`'s default floor, which the map is
     for): per person track the emitted posteriors (uncalibrated),
     the GT states, the misses count, the full root covariances (or None) and the rows'
     observed-frame counts, over the frames with an estimate and a camera pose. Returns
-    ([(BodyGaussian, BodyState, misses, root_cov, seen)], the sequence names)."""
+    ([(BodyGaussian, BodyState, misses, root_cov, seen)], the sequence names, each track's
+    sequence name)."""
     from ..data.observations import load_observations
     from ..data.sequences import load_tracks, sequence_files
     from ..eval.runner import predict_sequence
@@ -115,7 +116,7 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
         raise GloProError(f"no sequences under {root}/sequenceFiles/{split}")
     raw = model.calibration
     model.calibration = VarianceCalibration()  # fit on what the network emits
-    out, names = [], []
+    out, names, of_track = [], [], []
     try:
         for f in files:
             tracks = load_tracks(f, body)
@@ -127,10 +128,11 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
                 cov = None if pred.root_cov is None else pred.root_cov[idx]
                 g, gt = pred.g.map(lambda a, i=idx: a[i]), t.gt_C.map(lambda a, i=idx: a[i])
                 out.append((g, gt, misses_of(pred.observed)[idx], cov, pred.seen[idx]))
+                of_track.append(f.stem)
             names.append(f.stem)
     finally:
         model.calibration = raw
-    return out, names
+    return out, names, of_track
 
 
 def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov, seen, chunk: int = 256) -> Samples:
@@ -337,6 +339,78 @@ def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> Varian
     return cal
 
 
+def held_out_chi2(cal: VarianceCalibration, body: BodyModel, per_track: list) -> dict[str, np.ndarray]:
+    """The χ² of the joints (F,45) and of the root (F,) of the posteriors ``per_track`` (as
+    :func:`fit` takes them) under ``cal``, and each row's misses (F,) (0: observed). Without
+    the tracker's floor on predicted rows (the last emitted row's variances), so predicted
+    rows may come out a little less covered than `glopro eval` reports."""
+    out = {"joints": [], "root": [], "misses": []}
+    for g, gt, misses, root_cov, seen in per_track:
+        if g.logvar.shape[0] == 0:
+            continue
+        x = samples_of(body, g, gt.map(lambda a: a.double()), root_cov, seen)
+        r = cal.regime(torch.as_tensor(misses))
+        p = (torch.as_tensor(q, dtype=torch.float64)[r] for q in (cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence))
+        with torch.no_grad():
+            parts = chi2_parts(x, mapped_logvar(x.logvar, x.r, *p, x.h))
+        out["joints"].append(parts["joints"].numpy())
+        out["root"].append(parts["root"].numpy())
+        out["misses"].append(np.asarray(misses))
+    return {k: np.concatenate(v) for k, v in out.items()}
+
+
+CV_LEVELS = (0.5, 0.9, 0.95, 0.99)
+
+
+def coverage_summary(chi2: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """Joint and root χ²₃ coverage at ``CV_LEVELS`` and the joints' χ² mean, for the observed
+    and the unobserved rows of :func:`held_out_chi2`'s output."""
+    out = {}
+    for regime, rows in (("observed", chi2["misses"] == 0), ("unobserved", chi2["misses"] > 0)):
+        f: dict[str, float] = {"frames": int(rows.sum())}
+        if rows.any():
+            for name in ("joints", "root"):
+                cov = coverage(torch.as_tensor(chi2[name][rows]), 3, CV_LEVELS)
+                f.update({f"{name}{round(lvl * 100)}": round(float(c), 4) for lvl, c in zip(CV_LEVELS, cov)})
+            f["chi2_mean"] = round(float(chi2["joints"][rows].mean()), 3)
+        out[regime] = f
+    return out
+
+
+def cross_validate(per_track: list, sequence_of: list[str], folds: int = 4, log=print) -> dict:
+    """How the map covers sequences it was not fitted on: the sequences sorted by name, fold k
+    takes every ``folds``-th from the k-th; each fold's map is fitted (:func:`fit`) on the other
+    folds' tracks and scored on its own. Returns the pooled held-out figures
+    (:func:`coverage_summary`) and each fold's, for ``fitted_on['cross_validation']``."""
+    names = sorted(set(sequence_of))
+    if len(names) < folds:
+        raise GloProError(f"{folds}-fold cross-validation needs at least {folds} sequences, the split has {len(names)}")
+    body = load_body_model()
+    fold_of = {n: i % folds for i, n in enumerate(names)}
+    pooled, per_fold = [], []
+    for k in range(folds):
+        held = [fold_of[n] == k for n in sequence_of]
+        train_items = [t for t, h in zip(per_track, held) if not h]
+        test_items = [t for t, h in zip(per_track, held) if h]
+        cal = fit(train_items, log=lambda m: None)
+        chi2 = held_out_chi2(cal, body, test_items)
+        pooled.append(chi2)
+        figs = coverage_summary(chi2)
+        per_fold.append({"sequences": [n for n in names if fold_of[n] == k], **figs})
+        o = figs["observed"]
+        log(
+            f"calibrate: fold {k + 1}/{folds}: observed joints cov50 {o.get('joints50', float('nan')):.3f} cov95 {o.get('joints95', float('nan')):.3f}"
+        )
+    total = coverage_summary({key: np.concatenate([c[key] for c in pooled]) for key in pooled[0]})
+    for regime, f in total.items():
+        log(
+            f"calibrate: {folds}-fold held out, {regime}: joints cov50/90/95/99 "
+            + " / ".join(f"{f.get(f'joints{round(lvl * 100)}', float('nan')):.3f}" for lvl in CV_LEVELS)
+            + f", chi2 mean {f.get('chi2_mean', float('nan')):.2f}"
+        )
+    return {"folds": folds, "pooled": total, "per_fold": per_fold}
+
+
 def _gap(f: dict) -> float:
     return abs(f["joints50"] - 0.5) + abs(f["joints95"] - 0.95)
 
@@ -359,8 +433,10 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
     root = Path(cfg.data_root)
     ensure_observations(root, [cfg.val_split], cfg.observations)
     body = load_body_model()
-    per_track, names = collect(model.eval(), body, root, cfg.val_split, cfg.observations, log)
+    per_track, names, of_track = collect(model.eval(), body, root, cfg.val_split, cfg.observations, log)
     cal = fit(per_track, log=log)
+    if cfg.calibrate_folds > 1:
+        cal.fitted_on["cross_validation"] = cross_validate(per_track, of_track, cfg.calibrate_folds, log=log)
     cal.fitted_on.update(
         {
             "split": cfg.val_split,

@@ -52,6 +52,7 @@ class TrainConfig:
     seed: int = 0
     window: int = 12  # frames per fusion window
     rollout: int = 6  # motion stage: steps predicted from the model's own outputs
+    calibrate_folds: int = 0  # calibrate stage: also report k-fold cross-validation by sequence (0: none)
     spike_sigmas: float = 10.0  # skip a batch whose loss is this many robust σ above the recent median (SpikeGuard; 0: off)
     device: str = "cpu"
     loss: LossWeights = field(default_factory=LossWeights)

@@ -37,7 +37,12 @@ def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_pa
     monkeypatch.setattr(seqs, "load_tracks", lambda f, *a, **k: opened.append(f) or real(f, *a, **k))
     out = tmp_path / "cal.pt"
     cfg = TrainConfig(
-        stage="calibrate", data_root=str(val_and_test), observations="gt", init=str(weights_file("lift")), out=str(out)
+        stage="calibrate",
+        data_root=str(val_and_test),
+        observations="gt",
+        init=str(weights_file("lift")),
+        out=str(out),
+        calibrate_folds=2,
     )
     assert train(cfg, log=lambda m: None) == out
     test_names = {f.stem for f in sequence_files(val_and_test, "test")}
@@ -47,6 +52,11 @@ def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_pa
     assert cal.fitted_on["split"] == "val" and cal.fitted_on["sequences"] == ["val_000", "val_001"]
     assert not test_names & set(cal.fitted_on["sequences"])
     assert not cal.is_identity
+    # the cross-validation's folds split the validation sequences, one held out at a time
+    cv = cal.fitted_on["cross_validation"]
+    assert [f["sequences"] for f in cv["per_fold"]] == [["val_000"], ["val_001"]]
+    assert cv["pooled"]["observed"]["frames"] == sum(f["observed"]["frames"] for f in cv["per_fold"]) > 0
+    assert 0.0 <= cv["pooled"]["observed"]["joints95"] <= 1.0
     # the weights are the source's, untouched
     src, _ = load_checkpoint(weights_file("lift"))
     assert all(torch.equal(a, b) for a, b in zip(src.state_dict().values(), model.state_dict().values()))
