@@ -36,13 +36,16 @@ class PersonPrediction:
     """Camera-frame posteriors (N rows, NaN where none), observed (N,), seconds per frame;
     root_cov (N,3,3): the root position's full covariance in C where the tracker gives one (the
     world root filter; NaN elsewhere), None when it gives none; seen (N,): how many frames the
-    filter behind each row had observed the person in (0 where no row; None: not recorded)."""
+    filter behind each row had observed the person in (0 where no row; None: not recorded);
+    speed (N,): the root speed in W the tracker gave each row's calibration (0 where no row;
+    None: not recorded)."""
 
     g: BodyGaussian
     observed: np.ndarray
     seconds_per_frame: float
     root_cov: np.ndarray | None = None
     seen: np.ndarray | None = None
+    speed: np.ndarray | None = None
 
 
 def predict_sequence(
@@ -68,11 +71,12 @@ def predict_sequence(
     rows: list[dict[int, BodyGaussian]] = [{} for _ in range(P)]
     observed = np.zeros((P, N), bool)
     seen = np.zeros((P, N), np.int64)
+    speed = np.zeros((P, N))
     T_WC = tracks[0].T_WC.numpy()
     t0 = time.perf_counter()
     covs: list[dict[int, np.ndarray]] = [{} for _ in range(P)]
     with tracking_numerics():  # the float results of `glopro track`
-        _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs, seen)
+        _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs, seen, speed)
     dt = (time.perf_counter() - t0) / max(N * P, 1)
     nan = BodyGaussian.nan(1)
     out = []
@@ -83,15 +87,18 @@ def predict_sequence(
             for k, c in covs[p].items():
                 root_cov[k] = c
         out.append(
-            PersonPrediction(BodyGaussian.cat([rows[p].get(k, nan) for k in range(N)]), observed[p], dt, root_cov, seen[p])
+            PersonPrediction(
+                BodyGaussian.cat([rows[p].get(k, nan) for k in range(N)]), observed[p], dt, root_cov, seen[p], speed[p]
+            )
         )
     return out
 
 
-def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs, seen=None) -> None:
+def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs, seen=None, speed=None) -> None:
     """Each frame's observations as detections naming their person, through ``tracker``;
     collects the posteriors into ``rows``, ``observed``, the full root covariances into
-    ``covs`` and (where given) the rows' observed-frame counts into ``seen`` per person."""
+    ``covs`` and (where given) the rows' observed-frame counts into ``seen`` and root speeds
+    into ``speed`` per person."""
     from ..detect.detection import Detection
 
     for k in range(tracks[0].n_frames):
@@ -109,6 +116,8 @@ def _feed_tracker(tracker, tracks, obs, crops, T_WC, rows, observed, covs, seen=
             observed[p, r.frame] = r.observed
             if seen is not None:
                 seen[p, r.frame] = r.seen
+            if speed is not None:
+                speed[p, r.frame] = r.speed
             if r.root_cov is not None:
                 covs[p][r.frame] = r.root_cov
 

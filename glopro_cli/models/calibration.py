@@ -21,8 +21,13 @@ frames to 282 and 5.1 after 200: the posterior narrows and the error does not. T
 variance is added along the viewing ray, in each regime's proportion ``k`` ≥ 0: ``σ'²_x += k (x/z)² σ'²_z`` (likewise y). A monocular depth error moves the root along
 its ray, so for a person off the optical axis it is also a lateral error (measured on validation:
 the x error correlates 0.95 with (x/z)·(depth error)); Σ is diagonal, so this is the most of that
-correlation a variance can carry. The identity (a = 0, s = 1, γ = 0, k = 0) is what a checkpoint
-without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
+correlation a variance can carry. Before the ray term, each block also gets ``μ log(1 + v / v₀)``,
+where ``v`` is the person's root speed in the world frame over the emitted posteriors' means of
+the last ``MOTION_WINDOW`` frames (m/frame, causal) and ``v₀ = MOTION_SPEED``: the image model
+and the motion prior are least sure of a person who moves fast (measured on the 48 validation
+sequences under the map without it, observed frames: joint coverage at 95 % 0.945 in the slowest
+quarter of frames and 0.867 in the fastest, above 43 mm/frame). The identity (a = 0, s = 1, γ =
+0, μ = 0, k = 0) is what a checkpoint without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
 (``train/calibrate.py``).
 """
 
@@ -55,6 +60,8 @@ _BLOCK_OF_DIM = torch.tensor(
 # edge the filter has lost the person, so the last regime also takes anything further
 EDGES = (0, 5, 15, 45)
 EVIDENCE_FRAMES = 10.0  # n₀ above: the evidence term is log(1 + n / n₀)
+MOTION_SPEED = 0.02  # v₀ above (m/frame): the motion term is log(1 + v / v₀)
+MOTION_WINDOW = 5  # frames over which v is measured (fewer at a track's start)
 
 
 def regime_names(edges: tuple[int, ...] = EDGES) -> list[str]:
@@ -68,7 +75,7 @@ def _ones(n: int, value: float) -> list[list[float]]:
 
 @dataclass
 class VarianceCalibration:
-    """offset, slope, pivot, evidence: (regimes, blocks) nested lists (a, s, c, γ above); ray:
+    """offset, slope, pivot, evidence, motion: (regimes, blocks) nested lists (a, s, c, γ, μ above); ray:
     (regimes,) the k above; ``fitted_on``: what the fit saw and reached (split, sequences,
     figures), for the model card."""
 
@@ -79,6 +86,7 @@ class VarianceCalibration:
     ray: list[float] = field(default_factory=lambda: [0.0] * len(EDGES))
     fitted_on: dict = field(default_factory=dict)
     evidence: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))  # γ (regimes, blocks)
+    motion: list[list[float]] = field(default_factory=lambda: _ones(len(EDGES), 0.0))  # μ (regimes, blocks)
 
     @property
     def is_identity(self) -> bool:
@@ -87,6 +95,7 @@ class VarianceCalibration:
             and all(s == 1.0 for r in self.slope for s in r)
             and all(k == 0.0 for k in self.ray)
             and all(y == 0.0 for r in self.evidence for y in r)
+            and all(m == 0.0 for r in self.motion for m in r)
         )
 
     def regime(self, misses: torch.Tensor) -> torch.Tensor:
@@ -94,21 +103,31 @@ class VarianceCalibration:
         edges = torch.as_tensor(self.edges[:-1], dtype=misses.dtype, device=misses.device)
         return torch.bucketize(misses, edges, right=False).clamp_max(len(self.edges) - 1)
 
-    def apply(self, g: BodyGaussian, misses: torch.Tensor, seen: torch.Tensor) -> BodyGaussian:
+    def params(self, r: torch.Tensor, dtype=torch.float64) -> tuple:
+        """(a, s, c, k, γ, μ) of the regimes ``r`` (B,), as :func:`mapped_logvar` takes them."""
+        return tuple(
+            torch.as_tensor(x, dtype=dtype)[r]
+            for x in (self.offset, self.slope, self.pivot, self.ray, self.evidence, self.motion)
+        )
+
+    def apply(self, g: BodyGaussian, misses: torch.Tensor, seen: torch.Tensor, speed: torch.Tensor | None = None) -> BodyGaussian:
         """``g`` (B) with calibrated variances; ``misses`` (B,) from the filter state (0 where the
         person is observed at this frame), ``seen`` (B,) how many frames its filter has observed
-        the person in (this one included). The mean is untouched."""
+        the person in (this one included), ``speed`` (B,) its root speed in W (m/frame, see the
+        module docstring; None: 0). The mean is untouched."""
         if self.is_identity:
             return g
-        r = self.regime(misses)
-        params = (
-            torch.as_tensor(x, dtype=g.logvar.dtype)[r] for x in (self.offset, self.slope, self.pivot, self.ray, self.evidence)
-        )
-        h = evidence_feature(torch.as_tensor(seen, dtype=g.logvar.dtype).reshape(-1))
-        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(g.logvar.dtype), *params, h))
+        dt = g.logvar.dtype
+        a, s, c, k, gamma, mu = self.params(self.regime(misses), dt)
+        h = evidence_feature(torch.as_tensor(seen, dtype=dt).reshape(-1))
+        m = motion_feature(torch.zeros_like(h) if speed is None else torch.as_tensor(speed, dtype=dt).reshape(-1))
+        return BodyGaussian(g.mean, mapped_logvar(g.logvar, g.mean.r_CH.to(dt), a, s, c, k, gamma, h, mu, m))
 
-    def apply_frame(self, g: BodyGaussian, misses: torch.Tensor, seen: int, root_cov=None, last=None, growth: float = 0.0):
-        """:meth:`apply` for one emitted row (``seen``: its track's observed frames so far), and
+    def apply_frame(
+        self, g: BodyGaussian, misses: torch.Tensor, seen: int, root_cov=None, last=None, growth: float = 0.0, speed: float = 0.0
+    ):
+        """:meth:`apply` for one emitted row (``seen``: its track's observed frames so far;
+        ``speed``: its root speed in W), and
         its full root covariance (3,3) (the world root filter's; None: none) with each axis scaled as its variance: ``ρ_i ρ_j Σ_ij`` with
         ``ρ_i = σ'_i / σ_i``, so it stays the covariance whose diagonal the posterior carries.
         ``last`` (1,85): the previous emitted row's log-variances, for a predicted row (misses
@@ -116,7 +135,7 @@ class VarianceCalibration:
         shape, held). Each regime has its own map, so without this floor the emitted variance
         could step down where the regime changes while the person is still unseen (the floor
         compares the root's camera axes across frames: a bound, not a propagation)."""
-        out = self.apply(g, misses, torch.tensor([float(seen)]))
+        out = self.apply(g, misses, torch.tensor([float(seen)]), torch.tensor([float(speed)]))
         if last is not None and int(misses.reshape(-1)[0]) > 0:
             floor = last + math.log1p(growth)
             floor[:, ErrSlices.betas] = last[:, ErrSlices.betas]
@@ -136,6 +155,9 @@ class VarianceCalibration:
             "ray": self.ray,
             "evidence": self.evidence,
             "evidence_frames": EVIDENCE_FRAMES,
+            "motion": self.motion,
+            "motion_speed": MOTION_SPEED,
+            "motion_window": MOTION_WINDOW,
             "fitted_on": self.fitted_on,
         }
 
@@ -149,8 +171,12 @@ class VarianceCalibration:
         edges = tuple(int(e) for e in d["edges"])
         if float(d.get("evidence_frames", EVIDENCE_FRAMES)) != EVIDENCE_FRAMES:
             raise ValueError(f"calibration evidence_frames {d['evidence_frames']} is not {EVIDENCE_FRAMES}")
+        for key, ours in (("motion_speed", MOTION_SPEED), ("motion_window", MOTION_WINDOW)):
+            if key in d and float(d[key]) != ours:
+                raise ValueError(f"calibration {key} {d[key]} is not {ours}")
         evidence = d.get("evidence", _ones(len(edges), 0.0))  # a calibration from before the term: none
-        return cls(edges, d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}), evidence)
+        motion = d.get("motion", _ones(len(edges), 0.0))  # likewise
+        return cls(edges, d["offset"], d["slope"], d["pivot"], d["ray"], d.get("fitted_on", {}), evidence, motion)
 
 
 def evidence_feature(seen: torch.Tensor) -> torch.Tensor:
@@ -158,15 +184,35 @@ def evidence_feature(seen: torch.Tensor) -> torch.Tensor:
     return torch.log1p(seen.clamp_min(0) / EVIDENCE_FRAMES)
 
 
-def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma, h) -> torch.Tensor:
+def motion_feature(speed: torch.Tensor) -> torch.Tensor:
+    """log(1 + v / v₀) of the root speeds ``speed`` (B,) (m/frame; NaN: 0)."""
+    return torch.log1p(torch.nan_to_num(speed, nan=0.0).clamp_min(0) / MOTION_SPEED)
+
+
+def root_speed(roots_W: list, frames: list) -> float:
+    """The root speed (m/frame) over the emitted rows' world root means ``roots_W`` (each (3,))
+    at ``frames``, oldest first (up to ``MOTION_WINDOW`` + 1 of them): the displacement from the
+    oldest to the newest over the frames between; 0 with fewer than two."""
+    if len(roots_W) < 2 or frames[-1] <= frames[0]:
+        return 0.0
+    d = torch.as_tensor(roots_W[-1], dtype=torch.float64) - torch.as_tensor(roots_W[0], dtype=torch.float64)
+    return float(torch.linalg.vector_norm(d)) / (frames[-1] - frames[0])
+
+
+def mapped_logvar(logvar: torch.Tensor, r_CH: torch.Tensor, a, s, c, k, gamma, h, mu=0.0, m=0.0) -> torch.Tensor:
     """The map of the module docstring, differentiable in its parameters: logvar (B,85), r_CH
-    (B,3) the root means; a, s, c, gamma (B,blocks) or (blocks,); k (B,) or a scalar; h (B,)
-    the evidence feature (:func:`evidence_feature`)."""
+    (B,3) the root means; a, s, c, gamma, mu (B,blocks) or (blocks,); k (B,) or a scalar; h (B,)
+    the evidence feature (:func:`evidence_feature`), m (B,) or a scalar the motion feature
+    (:func:`motion_feature`)."""
     B = logvar.shape[0]
     # each block's parameters spread over its dimensions (BLOCKS tile the 85 in order)
-    a, s, c, gamma = (torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c, gamma))
+    a, s, c, gamma, mu = (
+        torch.as_tensor(x, dtype=logvar.dtype).expand(B, len(BLOCKS))[:, _BLOCK_OF_DIM] for x in (a, s, c, gamma, mu)
+    )
     k = torch.as_tensor(k, dtype=logvar.dtype).expand(B)
-    out = c + a + s * (logvar - c) + gamma * torch.as_tensor(h, dtype=logvar.dtype).reshape(B, 1)
+    h = torch.as_tensor(h, dtype=logvar.dtype).expand(B).reshape(B, 1)
+    m = torch.as_tensor(m, dtype=logvar.dtype).expand(B).reshape(B, 1)
+    out = c + a + s * (logvar - c) + gamma * h + mu * m
     r = ErrSlices.r_CH.start
     tan2 = (r_CH[:, :2] / r_CH[:, 2:3].abs().clamp_min(0.1)) ** 2  # (x/z)², (y/z)² of the ray
     lateral = out[:, r : r + 2].exp() + k[:, None] * tan2 * out[:, r + 2 : r + 3].exp()

@@ -33,6 +33,7 @@ from ..detect.nms import iou as box_iou
 from ..geometry.camera import Intrinsics, project
 from ..keypoints import JOINT_IDS, LANDMARK_IDS
 from ..models import root_filter as RF
+from ..models.calibration import MOTION_WINDOW, root_speed
 from ..models.filter import FilterConfig, FilterState, WorldContext, motion_prior
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
@@ -118,6 +119,7 @@ class FrameResult:
     T_WC: np.ndarray  # (4,4), NaN when the frame has no pose
     root_cov: np.ndarray | None = None  # (3,3) the root position's full covariance in the camera frame
     seen: int = 0  # frames its track's filter has observed the person in, this one included
+    speed: float = 0.0  # its track's root speed in W over the last emitted rows (m/frame; the calibration's motion term)
 
 
 @dataclass
@@ -134,6 +136,7 @@ class Track:
     vanished: int = 0  # unobserved frames in view and unoccluded since the last observation
     profile: Profile | None = None  # what re-identifies it (tracking.reid), from its observed frames
     emitted_logvar: torch.Tensor | None = None  # (1,85) the last emitted (calibrated) row's
+    trail: list = field(default_factory=list)  # (frame, root in W (3,)) of the last emitted rows with a pose
     stance: FootTriangulator | None = None  # its still feet, measured by its root filter (models.stance)
 
 
@@ -536,12 +539,13 @@ class Tracker:
         if hit:
             t.hits += 1
         res.seen = t.hits
+        res.speed = self._speed(t, res)
         # the emitted posterior gets the checkpoint's variance calibration for its regime (frames
         # since the last observation) and the frames observed so far; the filter's memory
         # ``t.filt`` keeps the raw one (a predicted row's emitted variances never fall below the
         # last emitted row's)
         res.posterior, res.root_cov = self.model.calibration.apply_frame(
-            res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth
+            res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth, res.speed
         )
         t.emitted_logvar = res.posterior.logvar
         if not t.confirmed:
@@ -552,6 +556,18 @@ class Tracker:
             return []
         t.last_row = res.frame
         return [(t.id, res)]
+
+    @staticmethod
+    def _speed(t: Track, res: FrameResult) -> float:
+        """The track's root speed in W (m/frame) over its last ``MOTION_WINDOW`` emitted rows and
+        ``res`` (its root mean moved into W by the frame's camera pose); a frame without a pose
+        adds nothing to the trail."""
+        T = res.T_WC
+        if np.isfinite(T).all():
+            r = res.posterior.mean.r_CH[0].double().numpy()
+            t.trail.append((res.frame, T[:3, :3] @ r + T[:3, 3]))
+            del t.trail[: -(MOTION_WINDOW + 1)]
+        return root_speed([x for _, x in t.trail], [f for f, _ in t.trail])
 
     # -- resume ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -567,6 +583,8 @@ class Tracker:
                 "keypoints2d": torch.as_tensor(r.keypoints2d),
                 "posterior": _gaussian_dict(r.posterior),
                 "T_WC": torch.as_tensor(r.T_WC),
+                "seen": r.seen,
+                "speed": r.speed,
                 **({} if r.root_cov is None else {"root_cov": torch.as_tensor(r.root_cov)}),
             }
 
@@ -591,6 +609,7 @@ class Tracker:
                     "vanished": t.vanished,
                     "profile": None if t.profile is None else t.profile.state_dict(),
                     "emitted_logvar": t.emitted_logvar,
+                    "trail": [(f, torch.as_tensor(x)) for f, x in t.trail],
                     "stance": None if t.stance is None else t.stance.state_dict(),
                 }
                 for t in self.tracks
@@ -610,6 +629,8 @@ class Tracker:
                 _gaussian_from(d["posterior"]),
                 d["T_WC"].numpy(),
                 d["root_cov"].numpy() if "root_cov" in d else None,
+                d.get("seen", 0),
+                d.get("speed", 0.0),
             )
 
         self.next_key, self.next_id = sd["next_key"], sd["next_id"]
@@ -632,6 +653,7 @@ class Tracker:
                 vanished=t.get("vanished", 0),
                 profile=None if t.get("profile") is None else Profile.from_state_dict(t["profile"]),
                 emitted_logvar=t.get("emitted_logvar"),
+                trail=[(int(f), x.numpy()) for f, x in t.get("trail", [])],
                 stance=self._stance_from(t.get("stance")),
             )
             for t in sd["tracks"]

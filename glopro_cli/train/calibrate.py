@@ -39,6 +39,7 @@ from ..models.calibration import (
     evidence_feature,
     full_root_cov,
     mapped_logvar,
+    motion_feature,
     regime_names,
     scaled_root_cov,
 )
@@ -72,7 +73,8 @@ class Samples:
     GT; J (F,45,3,85) the joint Jacobian at the posterior mean; e (F,45,3) GT joints minus the
     propagated means; r (F,3) the root means; R (F,3,3) the root position's full covariance (the
     world root filter's, else the diagonal one); h (F,) the evidence feature of the frames the
-    filter had observed the person in (``models.calibration.evidence_feature``)."""
+    filter had observed the person in (``models.calibration.evidence_feature``); m (F,) the
+    motion feature of the person's root speed (``models.calibration.motion_feature``)."""
 
     logvar: torch.Tensor
     dxi: torch.Tensor
@@ -81,8 +83,9 @@ class Samples:
     r: torch.Tensor
     R: torch.Tensor
     h: torch.Tensor
+    m: torch.Tensor
 
-    FIELDS = ("logvar", "dxi", "J", "e", "r", "R", "h")
+    FIELDS = ("logvar", "dxi", "J", "e", "r", "R", "h", "m")
 
     def __len__(self) -> int:
         return self.logvar.shape[0]
@@ -105,8 +108,8 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
     for): per person track the emitted posteriors (uncalibrated),
     the GT states, the misses count, the full root covariances (or None) and the rows'
     observed-frame counts, over the frames with an estimate and a camera pose. Returns
-    ([(BodyGaussian, BodyState, misses, root_cov, seen)], the sequence names, each track's
-    sequence name)."""
+    ([(BodyGaussian, BodyState, misses, root_cov, seen, speed)], the sequence names, each
+    track's sequence name)."""
     from ..data.observations import load_observations
     from ..data.sequences import load_tracks, sequence_files
     from ..eval.runner import predict_sequence
@@ -127,7 +130,7 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
                 idx = np.nonzero(ok)[0]
                 cov = None if pred.root_cov is None else pred.root_cov[idx]
                 g, gt = pred.g.map(lambda a, i=idx: a[i]), t.gt_C.map(lambda a, i=idx: a[i])
-                out.append((g, gt, misses_of(pred.observed)[idx], cov, pred.seen[idx]))
+                out.append((g, gt, misses_of(pred.observed)[idx], cov, pred.seen[idx], pred.speed[idx]))
                 of_track.append(f.stem)
             names.append(f.stem)
     finally:
@@ -135,12 +138,13 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
     return out, names, of_track
 
 
-def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov, seen, chunk: int = 256) -> Samples:
+def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov, seen, speed, chunk: int = 256) -> Samples:
     """The fitting tensors (float64 logvar and errors, float32 Jacobians) of posteriors ``g``
     (``root_cov`` (F,3,3) or None: their full root covariances; ``seen`` (F,) their filters'
-    observed-frame counts)."""
+    observed-frame counts; ``speed`` (F,) the root speeds the tracker measured)."""
     R = full_root_cov(g.logvar.double(), None if root_cov is None else torch.as_tensor(root_cov, dtype=torch.float64))
     h = evidence_feature(torch.as_tensor(seen, dtype=torch.float64))
+    m = motion_feature(torch.as_tensor(speed, dtype=torch.float64))
     parts = []
     for s in range(0, g.logvar.shape[0], chunk):
         rows = slice(s, s + chunk)
@@ -159,6 +163,7 @@ def samples_of(body: BodyModel, g: BodyGaussian, gt: BodyState, root_cov, seen, 
                 gs.mean.r_CH.clone(),
                 R[rows],
                 h[rows],
+                m[rows],
             )
         )
     return Samples(*(torch.cat([getattr(p, f) for p in parts]) for f in Samples.FIELDS))
@@ -225,10 +230,11 @@ def initial_offsets(x: Samples) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.tensor(a, dtype=torch.float64), torch.tensor(c, dtype=torch.float64)
 
 
-def initial_evidence(x: Samples) -> torch.Tensor:
-    """Per block a first evidence weight γ: the slope of the maximum-likelihood log scale (log
-    mean e²/σ²) over four quantile bins of the evidence feature h (0 where h hardly varies)."""
-    h = x.h
+def initial_evidence(x: Samples, h: torch.Tensor | None = None) -> torch.Tensor:
+    """Per block a first weight of a feature (``h`` (F,); None: the evidence feature): the
+    slope of the maximum-likelihood log scale (log mean e²/σ²) over four quantile bins of it
+    (0 where it hardly varies)."""
+    h = x.h if h is None else h
     q = torch.quantile(h, torch.tensor([0.25, 0.5, 0.75], dtype=h.dtype))
     bins = torch.bucketize(h, q)
     centres = torch.stack(
@@ -249,38 +255,45 @@ def initial_evidence(x: Samples) -> torch.Tensor:
     return torch.tensor(out, dtype=torch.float64).clamp(-1.0, 2.0)
 
 
-def fit_regime(x: Samples, free_slope: bool, evidence: bool = True, steps: int = STEPS, seed: int = 0) -> tuple:
-    """(offset, slope, pivot) per block, the ray weight k and (``evidence``, else 0) each block's
-    evidence weight γ minimising :func:`objective` on (a subsample of) ``x``."""
+def fit_regime(
+    x: Samples, free_slope: bool, evidence: bool = True, motion: bool = True, steps: int = STEPS, seed: int = 0
+) -> tuple:
+    """(offset, slope, pivot) per block, the ray weight k and each block's evidence weight γ
+    (``evidence``, else 0) and motion weight μ (``motion``, else 0) minimising
+    :func:`objective` on (a subsample of) ``x``."""
     gen = torch.Generator().manual_seed(seed)
     fit = x.rows(torch.randperm(len(x), generator=gen)[:FIT_FRAMES]) if len(x) > FIT_FRAMES else x
     a0, c = initial_offsets(fit)
-    g0 = initial_evidence(fit) if evidence else torch.zeros(len(BLOCKS), dtype=torch.float64)
-    # the offsets at the mean feature, so that γ starts as a tilt about it
-    a = (a0 - g0 * fit.h.mean()).clone().requires_grad_(True)
-    gamma = g0.clone().requires_grad_(True)
+    zero = torch.zeros(len(BLOCKS), dtype=torch.float64)
+    g0 = initial_evidence(fit) if evidence else zero
+    m0 = initial_evidence(fit, fit.m) if motion else zero
+    # the offsets at the mean features, so that γ and μ start as tilts about them
+    a = (a0 - g0 * fit.h.mean() - m0 * fit.m.mean()).clone().requires_grad_(True)
+    gamma, mu = g0.clone().requires_grad_(True), m0.clone().requires_grad_(True)
     u = torch.zeros(len(BLOCKS), dtype=torch.float64, requires_grad=True)  # the slope, monotone, in 1/4 .. 4
     v = torch.tensor(-2.0, dtype=torch.float64, requires_grad=True)  # k = softplus(v) >= 0
-    opt = torch.optim.Adam([a, v] + ([u] if free_slope else []) + ([gamma] if evidence else []), lr=0.05)
+    free = [a, v] + ([u] if free_slope else []) + ([gamma] if evidence else []) + ([mu] if motion else [])
+    opt = torch.optim.Adam(free, lr=0.05)
     for _ in range(steps):
         opt.zero_grad()
-        lv = mapped_logvar(fit.logvar, fit.r, a, _slope(u), c, torch.nn.functional.softplus(v), gamma, fit.h)
+        lv = mapped_logvar(fit.logvar, fit.r, a, _slope(u), c, torch.nn.functional.softplus(v), gamma, fit.h, mu, fit.m)
         loss = objective(fit, lv)
         loss.backward()
         opt.step()
     s = _slope(u) if free_slope else torch.ones_like(u)
     k = float(torch.nn.functional.softplus(v.detach()))
-    return a.detach().tolist(), s.detach().tolist(), c.tolist(), k, gamma.detach().tolist()
+    return a.detach().tolist(), s.detach().tolist(), c.tolist(), k, gamma.detach().tolist(), mu.detach().tolist()
 
 
 def _slope(u: torch.Tensor) -> torch.Tensor:
     return torch.exp(math.log(MAX_SLOPE) * torch.tanh(u))
 
 
-def figures(x: Samples, a, s, c, k, gamma) -> dict[str, float]:
+def figures(x: Samples, a, s, c, k, gamma, mu) -> dict[str, float]:
     """Validation figures of a fitted map: joint and root coverage at 50/95 %, χ² mean."""
+    a, s, c, k, gamma, mu = (torch.as_tensor(p, dtype=torch.float64) for p in (a, s, c, k, gamma, mu))
     with torch.no_grad():
-        lv = mapped_logvar(x.logvar, x.r, *(torch.as_tensor(p, dtype=torch.float64) for p in (a, s, c, k, gamma)), x.h)
+        lv = mapped_logvar(x.logvar, x.r, a, s, c, k, gamma, x.h, mu, x.m)
         parts = chi2_parts(x, lv)
     out = {"frames": len(x), "chi2_mean": float(parts["joints"].mean())}
     for name in ("joints", "root"):
@@ -293,21 +306,24 @@ def meets_targets(f: dict) -> bool:
     return all(abs(f[f"joints{round(lvl * 100)}"] - lvl) <= tol for lvl, tol in TOLERANCE.items())
 
 
-def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> VarianceCalibration:
+def fit(per_track: list, edges=None, evidence: bool = True, motion: bool = True, log=print) -> VarianceCalibration:
     """The calibration of the posteriors ``per_track`` [(BodyGaussian, BodyState, misses,
-    root_cov, seen)]; ``evidence`` False: no evidence term (γ = 0)."""
+    root_cov, seen, speed)]; ``evidence`` / ``motion`` False: no evidence term (γ = 0) / no
+    motion term (μ = 0)."""
     body = load_body_model()
     cal = VarianceCalibration() if edges is None else VarianceCalibration(edges=tuple(edges))
     regimes: dict[int, list] = {}
-    for g, gt, misses, root_cov, seen in per_track:
-        seen = torch.as_tensor(seen, dtype=torch.float64)
+    for g, gt, misses, root_cov, seen, speed in per_track:
+        seen, speed = (torch.as_tensor(v, dtype=torch.float64) for v in (seen, speed))
         r = cal.regime(torch.as_tensor(misses)).numpy()
         R = full_root_cov(g.logvar.double(), None if root_cov is None else torch.as_tensor(root_cov, dtype=torch.float64))
         for i in np.unique(r):
             m = torch.as_tensor(r == i)
-            regimes.setdefault(int(i), []).append((g.map(lambda a, m=m: a[m]), gt.map(lambda a, m=m: a[m]), R[m], seen[m]))
+            regimes.setdefault(int(i), []).append(
+                (g.map(lambda a, m=m: a[m]), gt.map(lambda a, m=m: a[m]), R[m], seen[m], speed[m])
+            )
     n_b = len(BLOCKS)
-    identity = ([0.0] * n_b, [1.0] * n_b, [0.0] * n_b, 0.0, [0.0] * n_b)
+    identity = ([0.0] * n_b, [1.0] * n_b, [0.0] * n_b, 0.0, [0.0] * n_b, [0.0] * n_b)
     params, report = [], {}
     for i, name in enumerate(regime_names(cal.edges)):
         items = regimes.get(i, [])
@@ -319,12 +335,12 @@ def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> Varian
             continue
         g = BodyGaussian.cat([it[0] for it in items])
         gt = BodyState.cat([it[1] for it in items]).map(lambda a: a.double())
-        x = samples_of(body, g, gt, torch.cat([it[2] for it in items]), torch.cat([it[3] for it in items]))
+        x = samples_of(body, g, gt, *(torch.cat([it[j] for it in items]) for j in (2, 3, 4)))
         before = figures(x, *identity)
-        best, kind = fit_regime(x, free_slope=False, evidence=evidence), "scale"
+        best, kind = fit_regime(x, free_slope=False, evidence=evidence, motion=motion), "scale"
         f = figures(x, *best)
         if not meets_targets(f):
-            other = fit_regime(x, free_slope=True, evidence=evidence)
+            other = fit_regime(x, free_slope=True, evidence=evidence, motion=motion)
             f2 = figures(x, *other)
             if _gap(f2) < _gap(f):
                 best, f, kind = other, f2, "monotone map"
@@ -334,7 +350,7 @@ def fit(per_track: list, edges=None, evidence: bool = True, log=print) -> Varian
             f"calibrate: {name}: {len(x)} frames, {kind}; joints cov50 {before['joints50']:.3f} -> {f['joints50']:.3f}, "
             f"cov95 {before['joints95']:.3f} -> {f['joints95']:.3f}; root cov95 {before['root95']:.3f} -> {f['root95']:.3f}"
         )
-    cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence = (list(p) for p in zip(*params))
+    cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence, cal.motion = (list(p) for p in zip(*params))
     cal.fitted_on = {"regimes": report}
     return cal
 
@@ -345,14 +361,13 @@ def held_out_chi2(cal: VarianceCalibration, body: BodyModel, per_track: list) ->
     the tracker's floor on predicted rows (the last emitted row's variances), so predicted
     rows may come out a little less covered than `glopro eval` reports."""
     out = {"joints": [], "root": [], "misses": []}
-    for g, gt, misses, root_cov, seen in per_track:
+    for g, gt, misses, root_cov, seen, speed in per_track:
         if g.logvar.shape[0] == 0:
             continue
-        x = samples_of(body, g, gt.map(lambda a: a.double()), root_cov, seen)
-        r = cal.regime(torch.as_tensor(misses))
-        p = (torch.as_tensor(q, dtype=torch.float64)[r] for q in (cal.offset, cal.slope, cal.pivot, cal.ray, cal.evidence))
+        x = samples_of(body, g, gt.map(lambda a: a.double()), root_cov, seen, speed)
+        a, s, c, k, gamma, mu = cal.params(cal.regime(torch.as_tensor(misses)))
         with torch.no_grad():
-            parts = chi2_parts(x, mapped_logvar(x.logvar, x.r, *p, x.h))
+            parts = chi2_parts(x, mapped_logvar(x.logvar, x.r, a, s, c, k, gamma, x.h, mu, x.m))
         out["joints"].append(parts["joints"].numpy())
         out["root"].append(parts["root"].numpy())
         out["misses"].append(np.asarray(misses))
@@ -377,7 +392,7 @@ def coverage_summary(chi2: dict[str, np.ndarray]) -> dict[str, dict[str, float]]
     return out
 
 
-def cross_validate(per_track: list, sequence_of: list[str], folds: int = 4, log=print) -> dict:
+def cross_validate(per_track: list, sequence_of: list[str], folds: int = 4, motion: bool = True, log=print) -> dict:
     """How the map covers sequences it was not fitted on: the sequences sorted by name, fold k
     takes every ``folds``-th from the k-th; each fold's map is fitted (:func:`fit`) on the other
     folds' tracks and scored on its own. Returns the pooled held-out figures
@@ -392,7 +407,7 @@ def cross_validate(per_track: list, sequence_of: list[str], folds: int = 4, log=
         held = [fold_of[n] == k for n in sequence_of]
         train_items = [t for t, h in zip(per_track, held) if not h]
         test_items = [t for t, h in zip(per_track, held) if h]
-        cal = fit(train_items, log=lambda m: None)
+        cal = fit(train_items, motion=motion, log=lambda m: None)
         chi2 = held_out_chi2(cal, body, test_items)
         pooled.append(chi2)
         figs = coverage_summary(chi2)

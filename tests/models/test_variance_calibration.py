@@ -66,6 +66,32 @@ def test_evidence_term_widens_a_long_track_s_variances_by_its_observed_frames():
     assert VarianceCalibration.from_dict(d).evidence == [[0.0] * len(BLOCKS) for _ in range(4)]
 
 
+def test_motion_term_widens_a_fast_person_s_variances_by_its_root_speed():
+    """μ log(1 + v / v₀): a person standing still (v = 0) is untouched, one moving at v₀ and at
+    3 v₀ per frame gets exp(μ log 2) and exp(μ log 4) times the variance; the speed is the
+    world-frame displacement over the trail's frames."""
+    from glopro_cli.models.calibration import MOTION_SPEED, root_speed
+
+    cal = VarianceCalibration()
+    b = {name: i for i, name in enumerate(BLOCKS)}
+    cal.motion[0][b["theta03"]] = 1.0
+    g = BodyGaussian(BodyState.neutral(3, depth=3.0), torch.full((3, ERR_DIM), -4.0))
+    out = cal.apply(g, torch.tensor([0, 0, 0]), torch.tensor([5, 5, 5]), torch.tensor([0.0, MOTION_SPEED, 3 * MOTION_SPEED]))
+    theta = out.var[:, ErrSlices.theta].reshape(3, 23, 3)
+    torch.testing.assert_close(theta[:, 2], g.var[:, :3] * torch.tensor([1.0, 2.0, 4.0])[:, None])
+    torch.testing.assert_close(out.logvar[:, ErrSlices.betas], g.logvar[:, ErrSlices.betas])
+    assert not cal.is_identity
+    # 0.3 m in 3 frames, a frame between two rows missing; fewer than two rows: 0
+    assert math.isclose(root_speed([[0.0, 0, 0], [0.1, 0, 0], [0.3, 0.0, 0.0]], [10, 11, 13]), 0.1)
+    assert root_speed([[1.0, 2, 3]], [4]) == 0.0
+    # a calibration written before the term loads with μ = 0; its constants must match
+    d = cal.to_dict()
+    assert VarianceCalibration.from_dict(json.loads(json.dumps(d))).motion == cal.motion
+    for key in ("motion", "motion_speed", "motion_window"):
+        del d[key]
+    assert VarianceCalibration.from_dict(d).motion == [[0.0] * len(BLOCKS) for _ in range(4)]
+
+
 def test_ray_term_adds_depth_variance_off_the_optical_axis():
     cal = VarianceCalibration()
     cal.ray = [1.0, 0.0, 0.0, 0.0]
