@@ -26,7 +26,9 @@ where ``v`` is the person's root speed in the world frame over the emitted poste
 the last ``MOTION_WINDOW`` frames (m/frame, causal) and ``v₀ = MOTION_SPEED``: the image model
 and the motion prior are least sure of a person who moves fast (measured on the 48 validation
 sequences under the map without it, observed frames: joint coverage at 95 % 0.945 in the slowest
-quarter of frames and 0.867 in the fastest, above 43 mm/frame). The identity (a = 0, s = 1, γ =
+quarter of frames and 0.867 in the fastest, above 43 mm/frame). It is fitted only on request
+(``--set calibrate_motion=true``): 4-fold cross-validation on those sequences found no held-out
+gain (``weights/README.md``), so the shipped map has μ = 0. The identity (a = 0, s = 1, γ =
 0, μ = 0, k = 0) is what a checkpoint without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
 (``train/calibrate.py``).
 """

@@ -256,7 +256,7 @@ def initial_evidence(x: Samples, h: torch.Tensor | None = None) -> torch.Tensor:
 
 
 def fit_regime(
-    x: Samples, free_slope: bool, evidence: bool = True, motion: bool = True, steps: int = STEPS, seed: int = 0
+    x: Samples, free_slope: bool, evidence: bool = True, motion: bool = False, steps: int = STEPS, seed: int = 0
 ) -> tuple:
     """(offset, slope, pivot) per block, the ray weight k and each block's evidence weight γ
     (``evidence``, else 0) and motion weight μ (``motion``, else 0) minimising
@@ -306,7 +306,7 @@ def meets_targets(f: dict) -> bool:
     return all(abs(f[f"joints{round(lvl * 100)}"] - lvl) <= tol for lvl, tol in TOLERANCE.items())
 
 
-def fit(per_track: list, edges=None, evidence: bool = True, motion: bool = True, log=print) -> VarianceCalibration:
+def fit(per_track: list, edges=None, evidence: bool = True, motion: bool = False, log=print) -> VarianceCalibration:
     """The calibration of the posteriors ``per_track`` [(BodyGaussian, BodyState, misses,
     root_cov, seen, speed)]; ``evidence`` / ``motion`` False: no evidence term (γ = 0) / no
     motion term (μ = 0)."""
@@ -392,7 +392,7 @@ def coverage_summary(chi2: dict[str, np.ndarray]) -> dict[str, dict[str, float]]
     return out
 
 
-def cross_validate(per_track: list, sequence_of: list[str], folds: int = 4, motion: bool = True, log=print) -> dict:
+def cross_validate(per_track: list, sequence_of: list[str], folds: int = 4, motion: bool = False, log=print) -> dict:
     """How the map covers sequences it was not fitted on: the sequences sorted by name, fold k
     takes every ``folds``-th from the k-th; each fold's map is fitted (:func:`fit`) on the other
     folds' tracks and scored on its own. Returns the pooled held-out figures
@@ -449,9 +449,11 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
     ensure_observations(root, [cfg.val_split], cfg.observations)
     body = load_body_model()
     per_track, names, of_track = collect(model.eval(), body, root, cfg.val_split, cfg.observations, log)
-    cal = fit(per_track, log=log)
+    cal = fit(per_track, motion=cfg.calibrate_motion, log=log)
     if cfg.calibrate_folds > 1:
-        cal.fitted_on["cross_validation"] = cross_validate(per_track, of_track, cfg.calibrate_folds, log=log)
+        cal.fitted_on["cross_validation"] = cross_validate(
+            per_track, of_track, cfg.calibrate_folds, motion=cfg.calibrate_motion, log=log
+        )
     cal.fitted_on.update(
         {
             "split": cfg.val_split,
@@ -460,6 +462,7 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
             "observations": cfg.observations,
             "source": src.name,
             "ground": DEFAULT_GROUND,
+            "motion_term": cfg.calibrate_motion,
         }
     )
     write_calibration(src, Path(cfg.out), cal)

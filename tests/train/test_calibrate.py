@@ -43,6 +43,7 @@ def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_pa
         init=str(weights_file("lift")),
         out=str(out),
         calibrate_folds=2,
+        calibrate_motion=True,
     )
     assert train(cfg, log=lambda m: None) == out
     test_names = {f.stem for f in sequence_files(val_and_test, "test")}
@@ -52,6 +53,8 @@ def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_pa
     assert cal.fitted_on["split"] == "val" and cal.fitted_on["sequences"] == ["val_000", "val_001"]
     assert not test_names & set(cal.fitted_on["sequences"])
     assert not cal.is_identity
+    # the root-speed term, asked for, is fitted (the shipped map leaves it at 0)
+    assert cal.fitted_on["motion_term"] is True and any(m != 0.0 for row in cal.motion for m in row)
     # the cross-validation's folds split the validation sequences, one held out at a time
     cv = cal.fitted_on["cross_validation"]
     assert [f["sequences"] for f in cv["per_fold"]] == [["val_000"], ["val_001"]]
