@@ -3,6 +3,7 @@ model lacks) and the shipped open model."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +15,14 @@ from glopro_cli.detect.json_io import write_detections
 from glopro_cli.detect.sources import ThreeDPWSource
 from glopro_cli.io.threedpw import read_3dpw
 from glopro_cli.synth.scene import SynthConfig, make_sequence
+
+# Under pytest-xdist (pyproject's addopts: two workers, one per core) each worker and the CLI
+# processes it starts use one thread, so the workers do not fight over the cores.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    import torch
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="session")
