@@ -40,7 +40,7 @@ OverwriteOpt = typer.Option(
 
 
 def _ground(value: str):
-    """--ground, checked while parsing (auto | off | a,b,c,d)."""
+    """--ground, checked while parsing (auto | off | up:AXIS | a,b,c,d)."""
     from .options import parse_ground
 
     try:
@@ -433,6 +433,7 @@ def track_cmd(
         "--ground",
         callback=_ground,
         help="The floor people stand on, a measurement of their depth: off, auto (estimated from their feet), "
+        "up:AXIS (a gravity-aligned trajectory, e.g. up:y or up:z: the floor's normal is AXIS, its height is estimated), "
         "or a,b,c,d for the plane a x + b y + c z + d = 0 in the trajectory's world frame, normal up (e.g. 0,1,0,0).",
     ),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),

@@ -79,13 +79,17 @@ DEFAULT_GROUND = "auto"
 
 
 def parse_ground(value: str):
-    """``auto`` | ``off`` | ``a,b,c,d`` (the plane a x + b y + c z + d = 0 in the trajectory's
-    world frame, normal up) -> the ``TrackerConfig.ground`` value."""
+    """``auto`` | ``off`` | ``up:AXIS`` (the world frame is gravity-aligned with AXIS up: x, y,
+    z, -x, -y, -z or a,b,c; the floor's height is estimated) | ``a,b,c,d`` (the plane a x + b y
+    + c z + d = 0 in the trajectory's world frame, normal up) -> the ``TrackerConfig.ground``
+    value."""
     v = str(value).strip().lower()
     if v in ("auto", "off"):
         return v
-    from .models.ground import parse_plane
+    from .models.ground import parse_plane, parse_up
 
+    if v.startswith("up:"):
+        return parse_up(v[3:])
     return parse_plane(v)
 
 

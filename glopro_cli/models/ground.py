@@ -14,6 +14,10 @@ body's up axis (the root orientation's y axis in W) and its lowest foot point (t
   sure of its height far from the feet's centre (:meth:`Plane.sigma_at`): a normal 3° off is
   0.4 m off at 8 m.
 
+- A trajectory whose world frame is gravity-aligned (visual-inertial odometry, a robot's map)
+  knows the normal: ``--ground up:AXIS`` (:class:`KnownUp`) takes it, with the σ
+  ``up_sigma_deg``, and estimates only the height from the feet.
+
 The plane is ready after ``min_points`` foot points. It is used by the world root filter
 (``models.root_filter``) as a measurement of each person's feet.
 """
@@ -75,6 +79,39 @@ def parse_plane(text: str) -> Plane:
     return Plane(torch.as_tensor(n / norm, dtype=torch.float64), -d / norm, 0.0)
 
 
+@dataclass(frozen=True)
+class KnownUp:
+    """``--ground up:AXIS``: the trajectory's world frame is gravity-aligned (a visual-inertial
+    odometry's, a robot's map) with ``normal`` (3,) up; the floor's height is estimated from the
+    people's feet."""
+
+    normal: tuple[float, float, float]
+
+    @property
+    def text(self) -> str:
+        return "up:" + ",".join(f"{v:g}" for v in self.normal)
+
+
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def parse_up(text: str) -> KnownUp:
+    """``x``, ``y``, ``z`` (a ``-`` before any of them for down) or ``a,b,c``: the up direction
+    in the trajectory's world frame."""
+    t = text.strip().lower()
+    if t.lstrip("+-") in _AXES:
+        sign = -1.0 if t.startswith("-") else 1.0
+        return KnownUp(tuple(sign * v + 0.0 for v in _AXES[t.lstrip("+-")]))
+    try:
+        n = np.array([float(v) for v in t.split(",")])
+    except ValueError:
+        n = np.zeros(0)
+    norm = float(np.linalg.norm(n)) if n.shape == (3,) else float("nan")
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise GloProError(f"--ground up:AXIS: expected x, y, z, -x, -y, -z or a,b,c (a non-zero direction), got '{text}'")
+    return KnownUp(tuple(float(v) for v in n / norm))
+
+
 @dataclass
 class GroundConfig:
     min_points: int = 15  # foot points before the plane is used
@@ -89,6 +126,14 @@ class GroundConfig:
     # model's orientation bias) the same way frame after frame. Chosen on validation (1° to 8°,
     # weights/README.md); with 1° a person 9 m away ran off by +2.3 m along the ray
     min_normal_sigma_deg: float = 8.0
+    # the world's up direction when the trajectory's frame is gravity-aligned (a visual-inertial
+    # odometry's, a robot's map): the plane's normal is then known, to ``up_sigma_deg``, and only
+    # its height is estimated from the people's feet. None: estimated from their bodies.
+    up: tuple[float, float, float] | None = None
+    # the given normal's 1-σ. Validation (val_000-023, `glopro eval --variant full`, G-MPJPE /
+    # joints' observed 95 % coverage): estimated normal 332.7 / 0.920; given, 0° 321.8 / 0.850,
+    # 1° 319.5 / 0.872
+    up_sigma_deg: float = 1.0
 
 
 class GroundEstimator:
@@ -109,19 +154,24 @@ class GroundEstimator:
 
     def _fit(self) -> Plane:
         U, F = np.array(self.ups), np.array(self.feet)
-        n = U.mean(0)
-        n /= np.linalg.norm(n)
-        for _ in range(2):  # drop tilted outliers (a bending or fallen body) and re-average
-            keep = U @ n > math.cos(math.radians(self.cfg.max_tilt_deg))
-            if keep.sum() >= 3:
-                n = U[keep].mean(0)
-                n /= np.linalg.norm(n)
+        known = self.cfg.up is not None
+        if known:
+            n = np.asarray(self.cfg.up, np.float64)
+            n = n / np.linalg.norm(n)
+        else:
+            n = U.mean(0)
+            n /= np.linalg.norm(n)
+            for _ in range(2):  # drop tilted outliers (a bending or fallen body) and re-average
+                keep = U @ n > math.cos(math.radians(self.cfg.max_tilt_deg))
+                if keep.sum() >= 3:
+                    n = U[keep].mean(0)
+                    n /= np.linalg.norm(n)
         h = F @ n
         med = np.median(h)
         mad = 1.4826 * np.median(np.abs(h - med))
         inl = np.abs(h - med) <= max(3 * mad, 0.05)
         C = F[inl] - F[inl].mean(0)
-        if inl.sum() >= 10:
+        if inl.sum() >= 10 and not known:
             w, V = np.linalg.eigh(C.T @ C / inl.sum())
             fit = V[:, 0] * np.sign(V[:, 0] @ n)
             if math.sqrt(max(w[1], 0)) > self.cfg.spread_for_fit and fit @ n > math.cos(math.radians(15)):
@@ -134,6 +184,8 @@ class GroundEstimator:
         # the normal's σ: the up axes' angular spread about it, over the independent samples
         spread = math.sqrt(max(float(np.mean(1.0 - (U @ n) ** 2)), 0.0))
         normal_sigma = max(spread / math.sqrt(n_eff), math.radians(self.cfg.min_normal_sigma_deg))
+        if known:
+            normal_sigma = math.radians(self.cfg.up_sigma_deg)
         centre = F[inl].mean(0)
         centre = centre - (centre @ n - med) * n  # onto the plane
         return Plane(

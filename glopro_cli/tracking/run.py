@@ -55,7 +55,7 @@ class TrackOptions:
     flush_every: int = 100
     max_age: int | None = None  # default: the filter's (models.filter.FilterConfig)
     min_hits: int = 3
-    ground: str = DEFAULT_GROUND  # auto | off | a,b,c,d (options.parse_ground)
+    ground: str = DEFAULT_GROUND  # auto | off | up:AXIS | a,b,c,d (options.parse_ground)
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
@@ -63,11 +63,11 @@ class TrackOptions:
 
 def _tracker_config(cfg: TrackerConfig) -> dict:
     """The tracker's config as JSON-ready values (a given ground plane as its a, b, c, d)."""
-    from ..models.ground import Plane
+    from ..models.ground import KnownUp, Plane
 
     d = dataclasses.asdict(dataclasses.replace(cfg, ground="off"))
     g = cfg.ground
-    d["ground"] = [*g.normal.tolist(), -g.offset] if isinstance(g, Plane) else g
+    d["ground"] = [*g.normal.tolist(), -g.offset] if isinstance(g, Plane) else g.text if isinstance(g, KnownUp) else g
     return d
 
 

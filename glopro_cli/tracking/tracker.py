@@ -38,7 +38,7 @@ from ..models.filter import FilterConfig, FilterState, WorldContext, motion_prio
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro
-from ..models.ground import GroundEstimator, Plane
+from ..models.ground import GroundConfig, GroundEstimator, KnownUp, Plane
 from ..models.inputs import lift_input
 from ..models.stance import BODY_POINTS, FootTriangulator, StanceConfig
 from ..options import DEFAULT_GROUND
@@ -100,7 +100,8 @@ class TrackerConfig:
     w_appearance: float = 1.0  # weight of the colour distance in the association cost
     reid: ReidConfig = field(default_factory=ReidConfig)
     # the ground plane for the world root filter: "auto" (estimated from the tracked people's
-    # feet, models.ground), "off", or a models.ground.Plane in the trajectory's world frame
+    # feet, models.ground), "off", a models.ground.KnownUp (the same with the floor's normal
+    # given), or a models.ground.Plane in the trajectory's world frame
     ground: object = DEFAULT_GROUND
     # stance feet triangulated from camera motion (models.stance): metric points that do not
     # carry the person's stature, measurements of its root in the world root filter
@@ -165,7 +166,9 @@ class Tracker:
         self.person_of: dict[int, int | None] = {}  # track id -> person (the "given" association)
         self.lost: list[LostTrack] = []  # ended confirmed tracks, remembered for re-identification
         self.world = WorldContext(body, depth_bias=self.cfg.ground != "off")
-        self.ground_estimator = GroundEstimator() if self.cfg.ground == "auto" else None
+        g = self.cfg.ground
+        known_up = GroundConfig(up=g.normal) if isinstance(g, KnownUp) else None
+        self.ground_estimator = GroundEstimator(known_up) if g == "auto" or known_up else None
 
     # -- helpers ---------------------------------------------------------------------------------
     def _predicted_2d(self, g: BodyGaussian) -> tuple[np.ndarray, np.ndarray]:

@@ -3,13 +3,16 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
+from glopro_cli.errors import GloProError
 from glopro_cli.models import root_filter as RF
 from glopro_cli.models.filter import FilterConfig, FilterState, step
 from glopro_cli.models.gaussian import BodyGaussian
 from glopro_cli.models.glopro import GloPro
-from glopro_cli.models.ground import GroundEstimator, parse_plane
+from glopro_cli.models.ground import GroundConfig, GroundEstimator, parse_plane
+from glopro_cli.options import parse_ground
 
 
 def test_the_ground_converges_to_a_known_plane_from_noisy_feet_with_outliers():
@@ -35,6 +38,28 @@ def test_the_ground_converges_to_a_known_plane_from_noisy_feet_with_outliers():
     assert angle < 2.0
     assert abs(plane.offset - c_true) < 0.02
     assert plane.sigma < 0.02
+
+
+def test_a_known_up_direction_is_the_normal_and_only_the_height_is_estimated():
+    rng = np.random.default_rng(2)
+    up = parse_ground("up:-z")  # a z-down world frame: up is -z
+    assert up.normal == (0.0, 0.0, -1.0) and up.text == "up:0,0,-1"
+    est, free = GroundEstimator(GroundConfig(up=up.normal)), GroundEstimator()
+    for _ in range(100):  # the bodies lean 6 degrees the same way (the image model's bias)
+        lean = np.array([np.sin(np.radians(6)), 0.0, -np.cos(np.radians(6))])
+        ups = lean + rng.normal(0, 0.03, (2, 3))
+        # two people standing close (too little spread for a plane fit), the floor at z = 1.4
+        feet = np.c_[rng.uniform(-0.3, 0.3, (2, 2)), 1.4 + rng.normal(0, 0.03, 2)]
+        est.add(ups, feet)
+        free.add(ups, feet)
+    np.testing.assert_allclose(est.plane.normal.numpy(), [0, 0, -1])
+    assert abs(est.plane.offset - (-1.4)) < 0.02
+    assert abs(est.plane.normal_sigma - np.radians(GroundConfig().up_sigma_deg)) < 1e-12
+    free_tilt = math.degrees(math.acos(float(free.plane.normal.numpy() @ [0, 0, -1])))
+    assert free_tilt > 3.0  # without it, the lean tilts the plane
+    for bad in ("up:w", "up:0,0,0", "up:1,2"):
+        with pytest.raises(GloProError, match="up:AXIS"):
+            parse_ground(bad)
 
 
 def test_an_estimated_plane_is_less_sure_of_its_height_far_from_the_feet_it_saw():

@@ -1,4 +1,4 @@
-"""`glopro track --ground PLANE`: the floor is a measurement, recorded in the file's config."""
+"""`glopro track --ground PLANE` and `--ground up:AXIS`: the floor is a measurement, recorded in the file's config."""
 
 import json
 
@@ -32,3 +32,13 @@ def test_a_bad_ground_is_one_line():
         parse_ground("0,1,0")
     with pytest.raises(GloProError, match="no finite normal"):
         parse_ground("0,0,0,1")
+
+
+def test_track_with_a_known_up_direction_records_it(clip, tmp_path):
+    out = tmp_path / "up.h5"
+    opts = TrackOptions(detections=str(clip / "dets.json"), ground="up:y")
+    run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
+    assert read_tracks(out)["tracks"]
+    with h5py.File(out) as f:
+        cfg = json.loads(f.attrs["config"])
+    assert cfg["tracker"]["ground"] == "up:0,1,0" and cfg["track"]["ground"] == "up:y"
