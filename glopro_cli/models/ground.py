@@ -170,8 +170,8 @@ class GroundEstimator:
         med = np.median(h)
         mad = 1.4826 * np.median(np.abs(h - med))
         inl = np.abs(h - med) <= max(3 * mad, 0.05)
-        C = F[inl] - F[inl].mean(0)
         if inl.sum() >= 10 and not known:
+            C = F[inl] - F[inl].mean(0)
             w, V = np.linalg.eigh(C.T @ C / inl.sum())
             fit = V[:, 0] * np.sign(V[:, 0] @ n)
             if math.sqrt(max(w[1], 0)) > self.cfg.spread_for_fit and fit @ n > math.cos(math.radians(15)):
@@ -181,11 +181,11 @@ class GroundEstimator:
                 mad = 1.4826 * np.median(np.abs(h[inl] - med))
         n_eff = max(int(inl.sum()) / self.cfg.correlated_points, 1.0)
         sigma = max(mad / math.sqrt(n_eff), self.cfg.sigma_floor)
-        # the normal's σ: the up axes' angular spread about it, over the independent samples
-        spread = math.sqrt(max(float(np.mean(1.0 - (U @ n) ** 2)), 0.0))
-        normal_sigma = max(spread / math.sqrt(n_eff), math.radians(self.cfg.min_normal_sigma_deg))
         if known:
             normal_sigma = math.radians(self.cfg.up_sigma_deg)
+        else:  # the up axes' angular spread about the normal, over the independent samples
+            spread = math.sqrt(max(float(np.mean(1.0 - (U @ n) ** 2)), 0.0))
+            normal_sigma = max(spread / math.sqrt(n_eff), math.radians(self.cfg.min_normal_sigma_deg))
         centre = F[inl].mean(0)
         centre = centre - (centre @ n - med) * n  # onto the plane
         return Plane(
