@@ -30,7 +30,11 @@ quarter of frames and 0.867 in the fastest, above 43 mm/frame). It is fitted onl
 (``--set calibrate_motion=true``): 4-fold cross-validation on those sequences found no held-out
 gain (``weights/README.md``), so the shipped map has μ = 0. The identity (a = 0, s = 1, γ =
 0, μ = 0, k = 0) is what a checkpoint without a calibration gets. Fitted on validation sequences by ``glopro train --stage calibrate``
-(``train/calibrate.py``).
+(``train/calibrate.py``). The tracker's floor changes the posteriors (a known up direction pins
+the feet harder than an estimated normal), so a map is fitted for one ``--ground`` mode
+(``models.ground.ground_mode``: auto, off, up, plane): the checkpoint's main map is auto's, and
+``GloPro.ground_calibrations`` holds the others that were fitted (``--set
+calibrate_ground=up:y``); a mode without its own map gets auto's.
 """
 
 from __future__ import annotations

@@ -46,20 +46,30 @@ def save_checkpoint(
         "state_dict": sd,
         "extra": json.dumps(extra or {}),
         "calibration": json.dumps(model.calibration.to_dict()),
+        "ground_calibrations": json.dumps({k: c.to_dict() for k, c in model.ground_calibrations.items()}),
     }
     with atomic_path(path) as tmp:
         torch.save(blob, tmp)
 
 
-def write_calibration(src: str | Path, dst: str | Path, calibration: VarianceCalibration) -> None:
-    """``src`` written to ``dst`` with ``calibration`` in place of its own, everything else as
-    it is (weights, fp16, the shared-parts reference: a sharing checkpoint needs its partner
-    beside ``dst`` too)."""
+def write_calibration(src: str | Path, dst: str | Path, calibration: VarianceCalibration, mode: str = "auto") -> None:
+    """``src`` written to ``dst`` with ``calibration`` in place of its own map for the ground
+    ``mode`` (``models.ground.GROUND_MODES``; "auto", the default ground's, is the checkpoint's
+    main map), everything else as it is (the other modes' maps, weights, fp16, the shared-parts
+    reference: a sharing checkpoint needs its partner beside ``dst`` too)."""
     from ..io.atomic import atomic_path
+    from .ground import GROUND_MODES
 
+    if mode not in GROUND_MODES:
+        raise GloProError(f"no ground mode '{mode}' (expected one of {', '.join(GROUND_MODES)})")
     load_checkpoint(src)  # a loadable GloPro checkpoint, or the reason why not
     blob = torch.load(Path(src), map_location="cpu", weights_only=True)
-    blob["calibration"] = json.dumps(calibration.to_dict())
+    if mode == "auto":
+        blob["calibration"] = json.dumps(calibration.to_dict())
+    else:
+        maps = json.loads(blob.get("ground_calibrations", "null") or "null") or {}
+        maps[mode] = calibration.to_dict()
+        blob["ground_calibrations"] = json.dumps(maps)
     with atomic_path(Path(dst)) as tmp:
         torch.save(blob, tmp)
 
@@ -89,6 +99,8 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
             sd.update({k: v.float() if v.is_floating_point() else v for k, v in other.items() if k.startswith(SHARED_PARTS)})
         model.load_state_dict(sd)
         model.calibration = VarianceCalibration.from_dict(json.loads(blob.get("calibration", "null") or "null"))
+        maps = json.loads(blob.get("ground_calibrations", "null") or "null") or {}  # none before the per-mode maps
+        model.ground_calibrations = {k: VarianceCalibration.from_dict(d) for k, d in maps.items()}
     except GloProError:
         raise
     except pickle.UnpicklingError:

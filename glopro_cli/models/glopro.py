@@ -49,5 +49,15 @@ class GloPro(nn.Module):
         self.image_model = build_image_model(self.cfg.image)
         self.motion_model = MotionModel(self.cfg.motion)
         self.fusion = Fusion(self.cfg.fusion)
-        # applied to the posteriors the tracker emits (models.calibration); fitted, not trained
+        # applied to the posteriors the tracker emits (models.calibration); fitted, not trained.
+        # ``calibration`` is the map fitted with the default ground (auto); another --ground mode
+        # (models.ground.ground_mode) whose posteriors differ gets its own, where one was fitted
         self.calibration = VarianceCalibration()
+        self.ground_calibrations: dict[str, VarianceCalibration] = {}
+
+    def calibration_for(self, ground) -> VarianceCalibration:
+        """The map for a tracker with ``ground`` (a ``TrackerConfig.ground`` value): the one
+        fitted for its mode, else the default ground's."""
+        from .ground import ground_mode
+
+        return self.ground_calibrations.get(ground_mode(ground), self.calibration)

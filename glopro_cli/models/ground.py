@@ -112,6 +112,21 @@ def parse_up(text: str) -> KnownUp:
     return KnownUp(tuple(float(v) for v in n / norm))
 
 
+GROUND_MODES = ("auto", "off", "up", "plane")
+
+
+def ground_mode(ground) -> str:
+    """Which of ``GROUND_MODES`` a ``TrackerConfig.ground`` value (``options.parse_ground``) is:
+    a variance calibration is fitted for one (``GloPro.calibration_for``)."""
+    if isinstance(ground, KnownUp):
+        return "up"
+    if isinstance(ground, Plane):
+        return "plane"
+    if ground in ("auto", "off"):
+        return ground
+    raise ValueError(f"not a --ground value: {ground!r}")
+
+
 @dataclass
 class GroundConfig:
     min_points: int = 15  # foot points before the plane is used

@@ -103,9 +103,11 @@ def misses_of(observed: np.ndarray) -> np.ndarray:
     return out
 
 
-def collect(model, body: BodyModel, root: Path, split: str, observations: str, log=print) -> tuple[list, list[str], list[str]]:
-    """Run the tracker over ``split`` (with `glopro track`'s default floor, which the map is
-    for): per person track the emitted posteriors (uncalibrated),
+def collect(
+    model, body: BodyModel, root: Path, split: str, observations: str, log=print, ground: str = DEFAULT_GROUND
+) -> tuple[list, list[str], list[str]]:
+    """Run the tracker over ``split`` with ``ground`` (`glopro track --ground`, the mode the map
+    is for): per person track the emitted posteriors (uncalibrated),
     the GT states, the misses count, the full root covariances (or None) and the rows'
     observed-frame counts, over the frames with an estimate and a camera pose. Returns
     ([(BodyGaussian, BodyState, misses, root_cov, seen, speed)], the sequence names, each
@@ -117,15 +119,15 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
     files = sequence_files(root, split)
     if not files:
         raise GloProError(f"no sequences under {root}/sequenceFiles/{split}")
-    raw = model.calibration
-    model.calibration = VarianceCalibration()  # fit on what the network emits
+    raw, raw_modes = model.calibration, model.ground_calibrations
+    model.calibration, model.ground_calibrations = VarianceCalibration(), {}  # fit on what the network emits
     out, names, of_track = [], [], []
     try:
         for f in files:
             tracks = load_tracks(f, body)
             obs = [load_observations(root, t, observations) for t in tracks]
             log(f"calibrate: tracking {f.stem} ({len(tracks)} persons)")
-            for t, pred in zip(tracks, predict_sequence(model, body, tracks, obs, ground=DEFAULT_GROUND)):
+            for t, pred in zip(tracks, predict_sequence(model, body, tracks, obs, ground=ground)):
                 ok = np.isfinite(pred.g.mean.r_CH.numpy()).all(-1) & t.valid.numpy().astype(bool)
                 idx = np.nonzero(ok)[0]
                 cov = None if pred.root_cov is None else pred.root_cov[idx]
@@ -134,7 +136,7 @@ def collect(model, body: BodyModel, root: Path, split: str, observations: str, l
                 of_track.append(f.stem)
             names.append(f.stem)
     finally:
-        model.calibration = raw
+        model.calibration, model.ground_calibrations = raw, raw_modes
     return out, names, of_track
 
 
@@ -445,10 +447,14 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
         raise GloProError("the no-cov variant has no meaningful variances to calibrate", src)
     if model.cfg.image.kind != "lift":
         raise GloProError("the calibrate stage runs the lift image model only (the hmr one needs validation crops)", src)
+    from ..models.ground import ground_mode
+    from ..options import parse_ground
+
+    mode = ground_mode(parse_ground(cfg.calibrate_ground))
     root = Path(cfg.data_root)
     ensure_observations(root, [cfg.val_split], cfg.observations)
     body = load_body_model()
-    per_track, names, of_track = collect(model.eval(), body, root, cfg.val_split, cfg.observations, log)
+    per_track, names, of_track = collect(model.eval(), body, root, cfg.val_split, cfg.observations, log, cfg.calibrate_ground)
     cal = fit(per_track, motion=cfg.calibrate_motion, log=log)
     if cfg.calibrate_folds > 1:
         cal.fitted_on["cross_validation"] = cross_validate(
@@ -461,10 +467,10 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
             "sequences": names,
             "observations": cfg.observations,
             "source": src.name,
-            "ground": DEFAULT_GROUND,
+            "ground": cfg.calibrate_ground,
             "motion_term": cfg.calibrate_motion,
         }
     )
-    write_calibration(src, Path(cfg.out), cal)
-    log(f"calibrate: wrote {cfg.out}")
+    write_calibration(src, Path(cfg.out), cal, mode)
+    log(f"calibrate: wrote {cfg.out} (the map for --ground {mode})")
     return Path(cfg.out)

@@ -54,6 +54,9 @@ class TrainConfig:
     rollout: int = 6  # motion stage: steps predicted from the model's own outputs
     calibrate_folds: int = 0  # calibrate stage: also report k-fold cross-validation by sequence (0: none)
     calibrate_motion: bool = False  # calibrate stage: fit the root-speed term μ too (off: μ = 0, as shipped)
+    # calibrate stage: the --ground the tracker runs with (auto | off | up:AXIS | a,b,c,d); the map
+    # is stored for that mode (models.ground.ground_mode), the checkpoint's other maps are kept
+    calibrate_ground: str = "auto"
     spike_sigmas: float = 10.0  # skip a batch whose loss is this many robust σ above the recent median (SpikeGuard; 0: off)
     device: str = "cpu"
     loss: LossWeights = field(default_factory=LossWeights)

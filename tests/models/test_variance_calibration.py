@@ -4,6 +4,7 @@ the frames since the last observation, a monotone map of the log-variances per b
 import json
 import math
 
+import pytest
 import torch
 
 from glopro_cli.body.state import ERR_DIM, BodyState, ErrSlices
@@ -127,6 +128,31 @@ def test_write_calibration_round_trips_and_keeps_everything_else(tmp_path):
     assert all(torch.equal(a["state_dict"][k], b["state_dict"][k]) for k in a["state_dict"])
     assert b["state_dict"][next(iter(b["state_dict"]))].dtype == a["state_dict"][next(iter(a["state_dict"]))].dtype
     assert load_checkpoint(dst)[0].calibration.to_dict() == cal.to_dict()
+
+
+def test_each_ground_mode_gets_its_own_map_and_the_others_the_default_one(tmp_path):
+    from glopro_cli.errors import GloProError
+    from glopro_cli.options import parse_ground
+
+    up = VarianceCalibration()
+    up.offset = [[0.3] * len(BLOCKS) for _ in range(4)]
+    up.fitted_on = {"ground": "up:y"}
+    src, dst = weights_file("lift"), tmp_path / "up.pt"
+    write_calibration(src, dst, up, "up")
+    shipped, _ = load_checkpoint(src)
+    model, _ = load_checkpoint(dst)
+    assert model.calibration.to_dict() == shipped.calibration.to_dict()  # the default map, untouched
+    assert model.calibration_for(parse_ground("up:y")).to_dict() == up.to_dict()
+    assert model.calibration_for(parse_ground("up:-z")).to_dict() == up.to_dict()
+    for other in ("auto", "off", "0,1,0,0"):
+        assert model.calibration_for(parse_ground(other)) is model.calibration
+    # writing the default map again keeps the mode's
+    write_calibration(dst, tmp_path / "both.pt", VarianceCalibration())
+    both, _ = load_checkpoint(tmp_path / "both.pt")
+    assert both.calibration.is_identity and both.ground_calibrations["up"].to_dict() == up.to_dict()
+    with pytest.raises(GloProError, match="no ground mode 'sideways'"):
+        write_calibration(src, tmp_path / "bad.pt", up, "sideways")
+    assert not (tmp_path / "bad.pt").exists()
 
 
 def test_full_root_covariance_is_scaled_with_its_diagonal():

@@ -101,9 +101,11 @@ def test_tracks_file_matches_the_schema(tracks_file):
             "body_model_sha256",
             "weights",
             "weights_sha256",
+            "calibration_ground",
             "config",
         ):
             assert k in f.attrs
+        assert f.attrs["calibration_ground"] == "auto"  # the shipped map, fitted with the default ground
         json.loads(f.attrs["config"])
         F = f["frames/timestamp"].shape[0]
         assert F == 72 and f["frames/T_WC"].shape == (F, 4, 4) and f["frames/pose_valid"].dtype == bool

@@ -1,4 +1,5 @@
-"""`glopro track --ground PLANE` and `--ground up:AXIS`: the floor is a measurement, recorded in the file's config."""
+"""`glopro track --ground PLANE` and `--ground up:AXIS`: the floor is a measurement, recorded in the file's config,
+and the variances get the map fitted for that mode."""
 
 import json
 
@@ -24,7 +25,9 @@ def test_track_with_a_given_floor(clip, tmp_path):
         assert np.allclose(cov, cov.transpose(0, 2, 1), atol=1e-7)
     with h5py.File(out) as f:
         cfg = json.loads(f.attrs["config"])
+        calibrated_with = f.attrs["calibration_ground"]
     assert cfg["tracker"]["ground"] == [0.0, 1.0, 0.0, -0.0] and cfg["track"]["ground"] == "0,1,0,0"
+    assert calibrated_with == "0,1,0,0"  # the shipped map for a given floor (fitted with the synthetic one)
 
 
 def test_a_bad_ground_is_one_line():
@@ -41,4 +44,6 @@ def test_track_with_a_known_up_direction_records_it(clip, tmp_path):
     assert read_tracks(out)["tracks"]
     with h5py.File(out) as f:
         cfg = json.loads(f.attrs["config"])
+        calibrated_with = f.attrs["calibration_ground"]
     assert cfg["tracker"]["ground"] == "up:0,1,0" and cfg["track"]["ground"] == "up:y"
+    assert calibrated_with == "up:y"  # the shipped weights' map for a known up direction

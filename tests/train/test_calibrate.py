@@ -29,6 +29,13 @@ def val_and_test(tmp_path_factory):
     return root
 
 
+def _calibrate_config(root, out, **kw) -> TrainConfig:
+    """The calibrate stage on ``root``'s validation split from the shipped lift weights."""
+    return TrainConfig(
+        stage="calibrate", data_root=str(root), observations="gt", init=str(weights_file("lift")), out=str(out), **kw
+    )
+
+
 def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_path, monkeypatch):
     import glopro_cli.data.sequences as seqs
 
@@ -36,15 +43,7 @@ def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_pa
     real = seqs.load_tracks
     monkeypatch.setattr(seqs, "load_tracks", lambda f, *a, **k: opened.append(f) or real(f, *a, **k))
     out = tmp_path / "cal.pt"
-    cfg = TrainConfig(
-        stage="calibrate",
-        data_root=str(val_and_test),
-        observations="gt",
-        init=str(weights_file("lift")),
-        out=str(out),
-        calibrate_folds=2,
-        calibrate_motion=True,
-    )
+    cfg = _calibrate_config(val_and_test, out, calibrate_folds=2, calibrate_motion=True)
     assert train(cfg, log=lambda m: None) == out
     test_names = {f.stem for f in sequence_files(val_and_test, "test")}
     assert opened and all("/val/" in str(f) for f in opened)
@@ -65,6 +64,35 @@ def test_calibration_is_fitted_on_validation_sequences_only(val_and_test, tmp_pa
     assert all(torch.equal(a, b) for a, b in zip(src.state_dict().values(), model.state_dict().values()))
     with pytest.raises(GloProError, match="never on the test split"):
         train(TrainConfig(**{**cfg.__dict__, "val_split": "test"}), log=lambda m: None)
+
+
+def test_the_stage_fits_the_map_of_the_ground_it_runs_with_and_the_tracker_picks_it(val_and_test, tmp_path):
+    out = tmp_path / "up.pt"
+    cfg = _calibrate_config(val_and_test, out, calibrate_ground="up:y")
+    assert train(cfg, log=lambda m: None) == out
+    model, _ = load_checkpoint(out)
+    shipped, _ = load_checkpoint(weights_file("lift"))
+    assert model.calibration.to_dict() == shipped.calibration.to_dict()  # the default ground's map, kept
+    up = model.ground_calibrations["up"]
+    assert up.fitted_on["ground"] == "up:y" and not up.is_identity
+    # the tracker with a known up direction emits that map's variances, with auto the default's
+    body = load_body_model()
+    f = sequence_files(val_and_test, "val")[0]
+    tracks = load_tracks(f, body)
+    obs = [load_observations(val_and_test, t, "gt") for t in tracks]
+    cal = VarianceCalibration()
+    cal.offset = [[math.log(4.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[1:]]  # observed ×4
+    model.calibration, model.ground_calibrations = VarianceCalibration(), {"up": cal}
+    scaled = predict_sequence(model, body, tracks, obs, ground="up:y")[0]
+    model.ground_calibrations = {}
+    raw = predict_sequence(model, body, tracks, obs, ground="up:y")[0]
+    seen = raw.observed
+    assert seen.sum() > 0 and torch.equal(scaled.g.mean.r_CH, raw.g.mean.r_CH)
+    assert torch.allclose(scaled.g.logvar[seen] - raw.g.logvar[seen], torch.tensor(math.log(4.0)), atol=1e-5)
+    model.ground_calibrations = {"up": cal}
+    auto = predict_sequence(model, body, tracks, obs, ground="auto")[0]
+    model.ground_calibrations = {}
+    assert torch.equal(auto.g.logvar, predict_sequence(model, body, tracks, obs, ground="auto")[0].g.logvar)
 
 
 def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and_test):
