@@ -37,6 +37,18 @@ TABLE_COLUMNS = (
 )
 
 
+def _calibration_line(table: pd.DataFrame) -> list[str]:
+    """Which variance map each calibrated variant's figures are of (the `--ground` it was fitted
+    with), as a paragraph; none without the column."""
+    if "calibration_ground" not in table:
+        return []
+    named = table.dropna(subset=["calibration_ground"]).groupby("variant", sort=False)["calibration_ground"].first()
+    if named.empty:
+        return []
+    parts = ", ".join(f"{v} `{g}`" for v, g in named.items())
+    return [f"Variance maps (the `--ground` each was fitted with): {parts}.", ""]
+
+
 def write_reports(rows: list[dict], out: Path, title: str = "GloPro evaluation") -> pd.DataFrame:
     import matplotlib
 
@@ -63,6 +75,7 @@ def write_reports(rows: list[dict], out: Path, title: str = "GloPro evaluation")
         f"{table['sequence'].nunique()} sequences, {len(table) // max(table['variant'].nunique(), 1)} "
         "person tracks; errors in mm (G-Accel in mm/frame², RTE in %, jitter in 10 m/s³); means weighted by frames.",
         "",
+        *_calibration_line(table),
         "| variant | " + " | ".join(cols) + " |",
         "|---|" + "---|" * len(cols),
     ]

@@ -239,6 +239,10 @@ def evaluate_split(
     for name, w in variants.items():
         if w is not None:
             models[name] = load_checkpoint(w)[0].eval()
+    from ..options import parse_ground
+
+    # the --ground each variant's emitted variances' map was fitted with (the report says it)
+    cal_ground = {name: m.calibration_ground(parse_ground(ground)) for name, m in models.items() if m.cfg.variant != "no-cov"}
     rows = []
     hmr_sizes = {m.cfg.image.crop_size for m in models.values() if m.cfg.image.kind == "hmr"}
     for f in files:
@@ -270,6 +274,8 @@ def evaluate_split(
                     calibrated = False
                 r = evaluate_person(body, track, pred, calibrated, (gt_bodies or {}).get(track.gender))
                 if r:
+                    if name in cal_ground:
+                        r["calibration_ground"] = cal_ground[name]
                     rows.append({"sequence": track.name, "person": track.person, "variant": name, **r})
     import resource
 

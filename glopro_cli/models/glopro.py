@@ -61,3 +61,9 @@ class GloPro(nn.Module):
         from .ground import ground_mode
 
         return self.ground_calibrations.get(ground_mode(ground), self.calibration)
+
+    def calibration_ground(self, ground) -> str:
+        """The ``--ground`` that :meth:`calibration_for` ``ground``'s map was fitted with ("none":
+        no map, the raw variances)."""
+        cal = self.calibration_for(ground)
+        return "none" if cal.is_identity else str(cal.fitted_on.get("ground", "auto"))

@@ -71,13 +71,6 @@ def _tracker_config(cfg: TrackerConfig) -> dict:
     return d
 
 
-def _calibration_ground(model, ground) -> str:
-    """The ``--ground`` that the variance map applied with ``ground`` was fitted with ("none":
-    no map, the raw variances)."""
-    cal = model.calibration_for(ground)
-    return "none" if cal.is_identity else str(cal.fitted_on.get("ground", DEFAULT_GROUND))
-
-
 def check_numbers(opts: TrackOptions) -> None:
     """Refuse the numeric options that would silently give wrong clocks (inf freezes the
     camera, NaN stores NaN timestamps, 0 used to mean "the container's")."""
@@ -309,7 +302,7 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
         "weights": weights.name,
         "weights_sha256": sha256_of(weights),
         # the --ground the emitted variances' map was fitted with (its mode's, else auto's)
-        "calibration_ground": _calibration_ground(model, tracker.cfg.ground),
+        "calibration_ground": model.calibration_ground(tracker.cfg.ground),
         "world_origin": origin.tolist(),
         "config": {"track": dataclasses.asdict(opts), "model": model.cfg.to_dict(), "tracker": _tracker_config(tracker.cfg)},
         "inputs": fingerprints(_input_files(video, intrinsics, poses, opts)),

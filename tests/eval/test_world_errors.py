@@ -69,3 +69,19 @@ def test_the_summary_weighs_the_reference_columns_like_the_model_s_unobserved_co
     assert means["G-MPJPE_unobserved"] == means["G-MPJPE_unobserved_still"] == means["G-MPJPE_unobserved_constvel"]
     assert abs(means["G-MPJPE_unobserved"] - (10 * 100 + 100 * 500) / 110) < 1e-9
     assert _weight_column("coverage95_observed", t) == "observed_frames" and _weight_column("G-MPJPE", t) == "frames"
+
+
+def test_the_summary_says_which_variance_map_each_variant_was_scored_with(tmp_path):
+    from glopro_cli.eval.report import write_reports
+
+    rows = [
+        {"sequence": "s0", "person": p, "variant": v, "frames": 10, "observed_frames": 8, "G-MPJPE": 100.0 + p}
+        | ({"calibration_ground": "up:y"} if v == "full" else {})
+        for v in ("full", "box-baseline")
+        for p in (0, 1)
+    ]
+    write_reports(rows, tmp_path)
+    text = (tmp_path / "summary.md").read_text()
+    assert "Variance maps (the `--ground` each was fitted with): full `up:y`." in text
+    write_reports([{k: v for k, v in r.items() if k != "calibration_ground"} for r in rows], tmp_path / "plain")
+    assert "Variance maps" not in (tmp_path / "plain/summary.md").read_text()
