@@ -137,7 +137,10 @@ def test_each_ground_mode_gets_its_own_map_and_the_others_the_default_one(tmp_pa
     up = VarianceCalibration()
     up.offset = [[0.3] * len(BLOCKS) for _ in range(4)]
     up.fitted_on = {"ground": "up:y"}
-    src, dst = weights_file("lift"), tmp_path / "up.pt"
+    src, dst = tmp_path / "main_only.pt", tmp_path / "up.pt"
+    blob = torch.load(weights_file("lift"), weights_only=True)
+    blob["ground_calibrations"] = "{}"  # the shipped weights' main map only
+    torch.save(blob, src)
     write_calibration(src, dst, up, "up")
     shipped, _ = load_checkpoint(src)
     model, _ = load_checkpoint(dst)
