@@ -102,7 +102,8 @@ def test_tracker_applies_the_map_to_emitted_posteriors_not_to_its_memory(val_and
     obs = [load_observations(val_and_test, t, "gt") for t in tracks]
     obs[0].found[15:25] = False  # ten unobserved frames
     model, _ = load_checkpoint(weights_file("lift"))
-    model.calibration = VarianceCalibration()  # the shipped one is not the identity
+    # the shipped maps are not the identity; the main one is set below, the modes' are dropped
+    model.calibration, model.ground_calibrations = VarianceCalibration(), {}
     # no floor: it measures the feet through the gap, so the raw predicted variances may shrink
     # there and the prediction floor (the last emitted row) would bind in one run and not the other
     raw = predict_sequence(model, body, tracks, obs, ground="off")[0]
@@ -128,6 +129,7 @@ def test_emitted_predictions_never_gain_certainty_at_a_regime_boundary(val_and_t
     obs = [load_observations(val_and_test, t, "gt") for t in tracks]
     obs[0].found[15:25] = False  # ten unobserved frames: misses 1-5, then 6-10
     model, _ = load_checkpoint(weights_file("lift"))
+    model.ground_calibrations = {}  # the main map below applies with every --ground
     cal = VarianceCalibration()
     cal.offset = [[0.0] * len(BLOCKS), [math.log(8.0)] * len(BLOCKS)] + [[0.0] * len(BLOCKS) for _ in EDGES[2:]]  # 1-5: ×8
     model.calibration = cal
