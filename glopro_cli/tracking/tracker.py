@@ -157,6 +157,8 @@ class Tracker:
         self.K = K
         self.K_t = torch.as_tensor(K.K, dtype=torch.float32)
         self.cfg = cfg or TrackerConfig()
+        # the checkpoint's variance map for this ground mode, applied to every emitted posterior
+        self.calibration = self.model.calibration_for(self.cfg.ground)
         self.tracks: list[Track] = []
         self.next_key = 0
         self.next_id = 0
@@ -543,12 +545,10 @@ class Tracker:
             t.hits += 1
         res.seen = t.hits
         res.speed = self._speed(t, res)
-        # the emitted posterior gets the checkpoint's variance calibration (the map for the ground
-        # mode) for its regime (frames
-        # since the last observation) and the frames observed so far; the filter's memory
-        # ``t.filt`` keeps the raw one (a predicted row's emitted variances never fall below the
-        # last emitted row's)
-        res.posterior, res.root_cov = self.model.calibration_for(self.cfg.ground).apply_frame(
+        # the emitted posterior gets the variance calibration for its regime (frames since the
+        # last observation) and the frames observed so far; the filter's memory ``t.filt`` keeps
+        # the raw one (a predicted row's emitted variances never fall below the last emitted row's)
+        res.posterior, res.root_cov = self.calibration.apply_frame(
             res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth, res.speed
         )
         t.emitted_logvar = res.posterior.logvar

@@ -437,20 +437,19 @@ def fit_calibration(cfg, log: Callable[[str], None] = print) -> Path:
     calibrated on ``cfg.data_root``'s ``cfg.val_split``, written to ``cfg.out``."""
     from ..data.caches import ensure_observations
     from ..models.checkpoint import load_checkpoint, write_calibration
+    from ..models.ground import ground_mode
+    from ..options import parse_ground
     from ..paths import weights_file
 
     if cfg.val_split.strip().lower() == "test":
         raise GloProError("the calibration is fitted on validation sequences, never on the test split (val_split = 'test')")
+    mode = ground_mode(parse_ground(cfg.calibrate_ground))  # a bad --ground: refused before anything runs
     src = Path(cfg.init) if cfg.init else weights_file("lift", "full")
     model, _ = load_checkpoint(src)
     if model.cfg.variant == "no-cov":
         raise GloProError("the no-cov variant has no meaningful variances to calibrate", src)
     if model.cfg.image.kind != "lift":
         raise GloProError("the calibrate stage runs the lift image model only (the hmr one needs validation crops)", src)
-    from ..models.ground import ground_mode
-    from ..options import parse_ground
-
-    mode = ground_mode(parse_ground(cfg.calibrate_ground))
     root = Path(cfg.data_root)
     ensure_observations(root, [cfg.val_split], cfg.observations)
     body = load_body_model()
