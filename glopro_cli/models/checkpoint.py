@@ -52,6 +52,11 @@ def save_checkpoint(
         torch.save(blob, tmp)
 
 
+def _ground_maps(blob: dict) -> dict:
+    """A checkpoint's per-``--ground``-mode maps as dicts by mode (none before they existed)."""
+    return json.loads(blob.get("ground_calibrations", "null") or "null") or {}
+
+
 def write_calibration(src: str | Path, dst: str | Path, calibration: VarianceCalibration, mode: str = "auto") -> None:
     """``src`` written to ``dst`` with ``calibration`` in place of its own map for the ground
     ``mode`` (``models.ground.GROUND_MODES``; "auto", the default ground's, is the checkpoint's
@@ -67,7 +72,7 @@ def write_calibration(src: str | Path, dst: str | Path, calibration: VarianceCal
     if mode == "auto":
         blob["calibration"] = json.dumps(calibration.to_dict())
     else:
-        maps = json.loads(blob.get("ground_calibrations", "null") or "null") or {}
+        maps = _ground_maps(blob)
         maps[mode] = calibration.to_dict()
         blob["ground_calibrations"] = json.dumps(maps)
     with atomic_path(Path(dst)) as tmp:
@@ -99,8 +104,7 @@ def load_checkpoint(path: str | Path, map_location="cpu") -> tuple[GloPro, dict]
             sd.update({k: v.float() if v.is_floating_point() else v for k, v in other.items() if k.startswith(SHARED_PARTS)})
         model.load_state_dict(sd)
         model.calibration = VarianceCalibration.from_dict(json.loads(blob.get("calibration", "null") or "null"))
-        maps = json.loads(blob.get("ground_calibrations", "null") or "null") or {}  # none before the per-mode maps
-        model.ground_calibrations = {k: VarianceCalibration.from_dict(d) for k, d in maps.items()}
+        model.ground_calibrations = {k: VarianceCalibration.from_dict(d) for k, d in _ground_maps(blob).items()}
     except GloProError:
         raise
     except pickle.UnpicklingError:

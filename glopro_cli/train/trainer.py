@@ -29,6 +29,7 @@ from ..models.filter import FilterConfig, FilterState
 from ..models.filter import step as filter_step
 from ..models.gaussian import BodyGaussian
 from ..models.glopro import GloPro, GloProConfig
+from ..options import DEFAULT_GROUND
 from .losses import LossWeights, beta_prior, evaluated_terms, nll, reprojection_terms
 
 STAGES = ("image", "motion", "fusion", "end2end", "calibrate")  # calibrate: train/calibrate.py, no gradients
@@ -56,7 +57,7 @@ class TrainConfig:
     calibrate_motion: bool = False  # calibrate stage: fit the root-speed term μ too (off: μ = 0, as shipped)
     # calibrate stage: the --ground the tracker runs with (auto | off | up:AXIS | a,b,c,d); the map
     # is stored for that mode (models.ground.ground_mode), the checkpoint's other maps are kept
-    calibrate_ground: str = "auto"
+    calibrate_ground: str = DEFAULT_GROUND
     spike_sigmas: float = 10.0  # skip a batch whose loss is this many robust σ above the recent median (SpikeGuard; 0: off)
     device: str = "cpu"
     loss: LossWeights = field(default_factory=LossWeights)
