@@ -10,12 +10,6 @@ body's up axis (the root orientation's y axis in W) and its lowest foot point (t
 - The offset along the normal is the median of the foot heights, so people on stairs or a
   misplaced body are outvoted; its σ comes from their spread (MAD) and their number, counting
   ``correlated_points`` of them as one sample (a person's feet err together over its track).
-- Cameras are held level (a phone, a tripod, a robot's head): the image rows, the camera's x
-  axis, lie in the floor's plane to within the roll ``camera_roll_sigma_deg``. The normal is
-  moved towards the directions perpendicular to every camera x axis seen so far (a maximum a
-  posteriori step, :meth:`GroundEstimator._level`): one still camera fixes the tilt about its
-  viewing direction, a camera that turned fixes both. Cameras that are not level (their x
-  axes further than three σ from the people's up axes' plane, a rolled mount) are not used.
 - The normal's σ (the up axes' spread, at least ``min_normal_sigma_deg``) makes the plane less
   sure of its height far from the feet's centre (:meth:`Plane.sigma_at`): a normal 3° off is
   0.4 m off at 8 m.
@@ -155,10 +149,6 @@ class GroundConfig:
     # joints' observed 95 % coverage): estimated normal 332.7 / 0.920; given, 0° 321.8 / 0.850,
     # 1° 319.5 / 0.872
     up_sigma_deg: float = 1.0
-    # the 1-σ roll of a camera held level (its x axis in the floor's plane; 0: not used), a
-    # prior for hand-held and mounted cameras, not fitted. Validation (val_000-023, G-MPJPE,
-    # `--ground auto`): not used 332.7; 3° 324.9; 1.5° 324.7
-    camera_roll_sigma_deg: float = 3.0
 
 
 class GroundEstimator:
@@ -166,14 +156,7 @@ class GroundEstimator:
         self.cfg = cfg or GroundConfig()
         self.ups: deque = deque(maxlen=self.cfg.window)
         self.feet: deque = deque(maxlen=self.cfg.window)
-        self.cam_x: deque = deque(maxlen=self.cfg.window)
         self.plane: Plane | None = None
-
-    def add_camera(self, R_WC: np.ndarray) -> None:
-        """The camera's orientation (3,3) in W at a frame: its x axis is level."""
-        x = np.asarray(R_WC, np.float64)[:3, 0]
-        if np.isfinite(x).all() and np.linalg.norm(x) > 0.5:
-            self.cam_x.append(x / max(np.linalg.norm(x), 1e-9))
 
     def add(self, up_W: np.ndarray, foot_W: np.ndarray) -> None:
         """Observations of persons this frame: up axes (P,3) and lowest foot points (P,3) in W."""
@@ -198,8 +181,6 @@ class GroundEstimator:
                 if keep.sum() >= 3:
                     n = U[keep].mean(0)
                     n /= np.linalg.norm(n)
-        if not known:
-            n = self._level(n)
         h = F @ n
         med = np.median(h)
         mad = 1.4826 * np.median(np.abs(h - med))
@@ -209,7 +190,7 @@ class GroundEstimator:
             w, V = np.linalg.eigh(C.T @ C / inl.sum())
             fit = V[:, 0] * np.sign(V[:, 0] @ n)
             if math.sqrt(max(w[1], 0)) > self.cfg.spread_for_fit and fit @ n > math.cos(math.radians(15)):
-                n = self._level(fit)
+                n = fit
                 h = F @ n
                 med = np.median(h[inl])
                 mad = 1.4826 * np.median(np.abs(h[inl] - med))
@@ -230,32 +211,13 @@ class GroundEstimator:
             float(normal_sigma),
         )
 
-    def _level(self, n: np.ndarray) -> np.ndarray:
-        """The normal ``n`` (from the bodies or their feet) with the level cameras' evidence:
-        the unit vector n' minimising |n' − n|² / σ_n² + mean((xᵀn')²) / σ_roll² over the
-        cameras' x axes x (σ_n: ``min_normal_sigma_deg``), the least eigenvector of the sum of
-        the two quadratic forms. ``n`` itself where the cameras are not level: their x axes'
-        RMS angle to the plane perpendicular to ``n`` beyond three σ_roll."""
-        roll = math.radians(self.cfg.camera_roll_sigma_deg)
-        if not self.cam_x or roll <= 0:
-            return n
-        X = np.array(self.cam_x)
-        if math.sqrt(float(np.mean((X @ n) ** 2))) > math.sin(3 * roll):
-            return n  # a rolled camera: its rows say nothing about the floor
-        A = X.T @ X / len(X) / roll**2 + (np.eye(3) - np.outer(n, n)) / math.radians(self.cfg.min_normal_sigma_deg) ** 2
-        out = np.linalg.eigh(A)[1][:, 0]
-        return out * np.sign(out @ n)
-
     def state_dict(self) -> dict:
         return {
             "ups": torch.as_tensor(np.array(self.ups).reshape(-1, 3)),
             "feet": torch.as_tensor(np.array(self.feet).reshape(-1, 3)),
-            "cam_x": torch.as_tensor(np.array(self.cam_x).reshape(-1, 3)),
         }
 
     def load_state_dict(self, d: dict) -> None:
         self.ups.clear()
         self.feet.clear()
-        self.cam_x.clear()
-        self.cam_x.extend(d.get("cam_x", torch.zeros(0, 3)).numpy())
         self.add(d["ups"].numpy(), d["feet"].numpy())
