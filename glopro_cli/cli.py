@@ -432,7 +432,8 @@ def track_cmd(
         DEFAULT_GROUND,
         "--ground",
         callback=_ground,
-        help="The floor people stand on, a measurement of their depth: off, auto (estimated from their feet), "
+        help="The floor people stand on, a measurement of their depth: off, auto (estimated from their feet and up axes, "
+        "and from the camera's level image rows), "
         "up:AXIS (a gravity-aligned trajectory, e.g. up:y or up:z: the floor's normal is AXIS, its height is estimated), "
         "or a,b,c,d for the plane a x + b y + c z + d = 0 in the trajectory's world frame, normal up (e.g. 0,1,0,0).",
     ),

@@ -10,9 +10,17 @@ body's up axis (the root orientation's y axis in W) and its lowest foot point (t
 - The offset along the normal is the median of the foot heights, so people on stairs or a
   misplaced body are outvoted; its σ comes from their spread (MAD) and their number, counting
   ``correlated_points`` of them as one sample (a person's feet err together over its track).
+- Cameras are held level (a phone, a tripod, a robot's head): the image rows, the camera's x
+  axis, lie in the floor's plane to within the roll ``camera_roll_sigma_deg``. The normal is
+  moved towards the directions perpendicular to every camera x axis seen so far (a maximum a
+  posteriori step, :meth:`GroundEstimator._level`): one still camera fixes the tilt about its
+  viewing direction, a camera that turned fixes both. Cameras that are not level (their x
+  axes further than three σ from the people's up axes' plane, a rolled mount) are not used.
 - The normal's σ (the up axes' spread, at least ``min_normal_sigma_deg``) makes the plane less
   sure of its height far from the feet's centre (:meth:`Plane.sigma_at`): a normal 3° off is
-  0.4 m off at 8 m.
+  0.4 m off at 8 m. With level cameras the σ is per direction (``Plane.normal_cov``): tight
+  about the directions their rows fix, the bodies' σ about the others, so the floor's height
+  stays sure farther from the feet where the cameras know its tilt.
 
 - A trajectory whose world frame is gravity-aligned (visual-inertial odometry, a robot's map)
   knows the normal: ``--ground up:AXIS`` (:class:`KnownUp`) takes it, with the σ
@@ -39,29 +47,37 @@ class Plane:
     """Points x with ``normal · x = offset`` (normal a unit vector, float64 tensors); ``sigma``
     the 1-σ of the offset in m at ``centre`` (a point (3,) where the plane was measured, None for
     a given plane), and ``normal_sigma`` the 1-σ of the normal's direction in radians: an
-    estimated plane is less sure of its height far from where the feet were."""
+    estimated plane is less sure of its height far from where the feet were. ``normal_cov``
+    (3,3), where not None, is that σ per direction (the normal's error on its tangent plane, in
+    rad²) and takes the place of ``normal_sigma``."""
 
     normal: torch.Tensor
     offset: float
     sigma: float = 0.0
     centre: torch.Tensor | None = None
     normal_sigma: float = 0.0
+    normal_cov: torch.Tensor | None = None
 
     def shifted(self, origin: np.ndarray) -> Plane:
         """The same plane in coordinates relative to ``origin`` (x' = x − origin)."""
         o = torch.as_tensor(origin, dtype=torch.float64)
         centre = None if self.centre is None else self.centre - o
-        return Plane(self.normal, self.offset - float(self.normal.double() @ o), self.sigma, centre, self.normal_sigma)
+        return Plane(
+            self.normal, self.offset - float(self.normal.double() @ o), self.sigma, centre, self.normal_sigma, self.normal_cov
+        )
 
     def sigma_at(self, points: torch.Tensor) -> torch.Tensor:
         """The 1-σ (B,) of the plane's height under the points (B,3): the offset's σ, grown by
         the normal's σ times the distance along the plane from its centre."""
         var = torch.full(points.shape[:1], self.sigma**2, dtype=points.dtype)
-        if self.centre is not None and self.normal_sigma > 0:
+        if self.centre is not None and (self.normal_sigma > 0 or self.normal_cov is not None):
             n = self.normal.to(points.dtype)
             d = points - self.centre.to(points.dtype)
             along = d - (d @ n)[:, None] * n
-            var = var + (self.normal_sigma**2) * (along * along).sum(-1)
+            if self.normal_cov is not None:
+                var = var + ((along @ self.normal_cov.to(points.dtype)) * along).sum(-1)
+            else:
+                var = var + (self.normal_sigma**2) * (along * along).sum(-1)
         return var.sqrt()
 
 
@@ -149,6 +165,15 @@ class GroundConfig:
     # joints' observed 95 % coverage): estimated normal 332.7 / 0.920; given, 0° 321.8 / 0.850,
     # 1° 319.5 / 0.872
     up_sigma_deg: float = 1.0
+    # the 1-σ roll of a camera held level (its x axis in the floor's plane; 0: not used), a
+    # prior for hand-held and mounted cameras. Validation (`glopro eval --variant full`, G-MPJPE,
+    # val_000-023 / valb_000-023 of seeds 2000 / 2001): not used 332.7 / 318.4; 3° 307.3 / 309.4;
+    # 5° 311.8 / 310.3. The rows in the normal's direction only, without the per-direction σ
+    # (``Plane.normal_cov``): 3° 324.9 on val_000-023, no gain on valb_000-015 (339.8 vs 339.5)
+    camera_roll_sigma_deg: float = 3.0
+    # the least σ of the normal in a direction the cameras fix, a guard: the 3° roll and the
+    # bodies' 8° give 2.8° at least (1° and 2° give the same validation figures)
+    min_camera_normal_sigma_deg: float = 1.0
 
 
 class GroundEstimator:
@@ -156,7 +181,14 @@ class GroundEstimator:
         self.cfg = cfg or GroundConfig()
         self.ups: deque = deque(maxlen=self.cfg.window)
         self.feet: deque = deque(maxlen=self.cfg.window)
+        self.cam_x: deque = deque(maxlen=self.cfg.window)
         self.plane: Plane | None = None
+
+    def add_camera(self, R_WC: np.ndarray) -> None:
+        """The camera's orientation (3,3) in W at a frame: its x axis is level."""
+        x = np.asarray(R_WC, np.float64)[:3, 0]
+        if np.isfinite(x).all() and np.linalg.norm(x) > 0.5:
+            self.cam_x.append(x / max(np.linalg.norm(x), 1e-9))
 
     def add(self, up_W: np.ndarray, foot_W: np.ndarray) -> None:
         """Observations of persons this frame: up axes (P,3) and lowest foot points (P,3) in W."""
@@ -181,6 +213,8 @@ class GroundEstimator:
                 if keep.sum() >= 3:
                     n = U[keep].mean(0)
                     n /= np.linalg.norm(n)
+        if not known:
+            n = self._level(n)
         h = F @ n
         med = np.median(h)
         mad = 1.4826 * np.median(np.abs(h - med))
@@ -190,7 +224,7 @@ class GroundEstimator:
             w, V = np.linalg.eigh(C.T @ C / inl.sum())
             fit = V[:, 0] * np.sign(V[:, 0] @ n)
             if math.sqrt(max(w[1], 0)) > self.cfg.spread_for_fit and fit @ n > math.cos(math.radians(15)):
-                n = fit
+                n = self._level(fit)
                 h = F @ n
                 med = np.median(h[inl])
                 mad = 1.4826 * np.median(np.abs(h[inl] - med))
@@ -203,21 +237,65 @@ class GroundEstimator:
             normal_sigma = max(spread / math.sqrt(n_eff), math.radians(self.cfg.min_normal_sigma_deg))
         centre = F[inl].mean(0)
         centre = centre - (centre @ n - med) * n  # onto the plane
+        cov = None if known else self._normal_cov(n, normal_sigma)
         return Plane(
             torch.as_tensor(n, dtype=torch.float64),
             float(med),
             float(sigma),
             torch.as_tensor(centre, dtype=torch.float64),
             float(normal_sigma),
+            None if cov is None else torch.as_tensor(cov, dtype=torch.float64),
         )
+
+    def _camera_form(self, n: np.ndarray) -> np.ndarray | None:
+        """The level cameras' evidence on a normal n' as the quadratic form (3,3) of
+        mean((xᵀn')²) / σ_roll² over the cameras' x axes x seen so far; None without cameras,
+        or where they are not level: their x axes' RMS angle to the plane perpendicular to ``n``
+        beyond three σ_roll (a rolled mount: its rows say nothing about the floor)."""
+        roll = math.radians(self.cfg.camera_roll_sigma_deg)
+        if not self.cam_x or roll <= 0:
+            return None
+        X = np.array(self.cam_x)
+        if math.sqrt(float(np.mean((X @ n) ** 2))) > math.sin(3 * roll):
+            return None
+        return X.T @ X / len(X) / roll**2
+
+    def _level(self, n: np.ndarray) -> np.ndarray:
+        """The normal ``n`` (from the bodies or their feet) with the level cameras' evidence:
+        the unit vector n' minimising |n' − n|² / σ_n² + mean((xᵀn')²) / σ_roll² (σ_n:
+        ``min_normal_sigma_deg``), the least eigenvector of the sum of the two quadratic forms;
+        ``n`` itself where the cameras are not used (:meth:`_camera_form`)."""
+        M = self._camera_form(n)
+        if M is None:
+            return n
+        A = M + (np.eye(3) - np.outer(n, n)) / math.radians(self.cfg.min_normal_sigma_deg) ** 2
+        out = np.linalg.eigh(A)[1][:, 0]
+        return out * np.sign(out @ n)
+
+    def _normal_cov(self, n: np.ndarray, sigma_n: float) -> np.ndarray | None:
+        """The covariance (3,3) of the normal's error on its tangent plane, with the bodies' σ
+        ``sigma_n`` and the level cameras' evidence: the inverse of the MAP objective's
+        curvature on the unit sphere at ``n``, each direction's σ at least
+        ``min_camera_normal_sigma_deg``. None where the cameras are not used."""
+        M = self._camera_form(n)
+        if M is None:
+            return None
+        A = M + (np.eye(3) - np.outer(n, n)) / sigma_n**2
+        t = np.linalg.svd(np.eye(3) - np.outer(n, n))[0][:, :2]  # the tangent plane's basis
+        w, V = np.linalg.eigh(t.T @ A @ t - float(n @ A @ n) * np.eye(2))
+        var = np.maximum(1.0 / np.maximum(w, 1e-12), math.radians(self.cfg.min_camera_normal_sigma_deg) ** 2)
+        return t @ (V * var) @ V.T @ t.T
 
     def state_dict(self) -> dict:
         return {
             "ups": torch.as_tensor(np.array(self.ups).reshape(-1, 3)),
             "feet": torch.as_tensor(np.array(self.feet).reshape(-1, 3)),
+            "cam_x": torch.as_tensor(np.array(self.cam_x).reshape(-1, 3)),
         }
 
     def load_state_dict(self, d: dict) -> None:
         self.ups.clear()
         self.feet.clear()
+        self.cam_x.clear()
+        self.cam_x.extend(d.get("cam_x", torch.zeros(0, 3)).numpy())
         self.add(d["ups"].numpy(), d["feet"].numpy())

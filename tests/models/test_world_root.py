@@ -62,6 +62,75 @@ def test_a_known_up_direction_is_the_normal_and_only_the_height_is_estimated():
             parse_ground(bad)
 
 
+def _tilt_deg(plane, n_true) -> float:
+    return math.degrees(math.acos(min(1.0, abs(float(plane.normal.numpy() @ n_true)))))
+
+
+def _leaning_people(est_list, rng, lean_axis, cameras):
+    """100 frames of two people standing close on y = 0 whose up axes lean 6° about
+    ``lean_axis`` (the image model's bias), seen by cameras with the rotations ``cameras(k)``."""
+    from scipy.spatial.transform import Rotation
+
+    lean = Rotation.from_rotvec(np.radians(6) * np.asarray(lean_axis, float)).apply([0.0, 1.0, 0.0])
+    for k in range(100):
+        ups = lean + rng.normal(0, 0.02, (2, 3))
+        feet = np.c_[rng.uniform(-0.3, 0.3, 2), rng.normal(0, 0.02, 2), rng.uniform(-0.3, 0.3, 2)]
+        for est in est_list:
+            if cameras is not None and est is not est_list[-1]:
+                est.add_camera(cameras(k))
+            est.add(ups, feet)
+
+
+def test_level_cameras_take_the_lean_out_of_the_normal():
+    from scipy.spatial.transform import Rotation
+
+    y = np.array([0.0, 1.0, 0.0])
+    # a camera turning about the vertical (orbiting): its x axes span the floor's plane
+    orbit = lambda k: Rotation.from_rotvec([0.0, 0.02 * k, 0.0]).as_matrix()  # noqa: E731
+    est, free = GroundEstimator(), GroundEstimator()
+    _leaning_people([est, free], np.random.default_rng(3), [0, 0, 1], orbit)
+    assert _tilt_deg(free.plane, y) > 4.0  # the bodies' lean tilts the plane
+    # the prior's weight: mean x xᵀ is ½ on the floor's axes, so σ 3°·√2 against the bodies' 8°
+    assert _tilt_deg(est.plane, y) < 2.0
+    assert len(est.state_dict()["cam_x"]) == 100
+    # a still camera looking along z: it fixes the tilt about its viewing direction (a lean
+    # sideways, about z), not the tilt towards it (about x)
+    still = lambda k: np.eye(3)  # noqa: E731
+    side, towards = GroundEstimator(), GroundEstimator()
+    _leaning_people([side, GroundEstimator()], np.random.default_rng(4), [0, 0, 1], still)
+    _leaning_people([towards, GroundEstimator()], np.random.default_rng(4), [1, 0, 0], still)
+    assert _tilt_deg(side.plane, y) < 1.5
+    assert _tilt_deg(towards.plane, y) > 4.0
+    # a camera rolled 20° (a tilted mount): its rows are not level, the bodies' normal stands
+    rolled = lambda k: Rotation.from_rotvec([0.0, 0.0, np.radians(20)]).as_matrix()  # noqa: E731
+    est, free = GroundEstimator(), GroundEstimator()
+    _leaning_people([est, free], np.random.default_rng(5), [0, 0, 1], rolled)
+    np.testing.assert_allclose(est.plane.normal.numpy(), free.plane.normal.numpy())
+    restored = GroundEstimator()
+    restored.load_state_dict(est.state_dict())
+    np.testing.assert_allclose(restored.plane.normal.numpy(), est.plane.normal.numpy())
+
+
+def test_a_level_camera_keeps_the_floor_sure_far_out_where_its_rows_fix_the_tilt():
+    # a still camera looking along z: its rows (x) fix the floor's tilt about z, so the
+    # height stays sure far out along x; along z (the tilt towards the camera) only the bodies'
+    # normal σ holds, as without the camera
+    cam, free = GroundEstimator(), GroundEstimator()
+    _leaning_people([cam, free], np.random.default_rng(7), [0, 0, 1], lambda k: np.eye(3))
+    far_x = cam.plane.centre[None] + torch.tensor([[6.0, 0.0, 0.0]], dtype=torch.float64)
+    far_z = cam.plane.centre[None] + torch.tensor([[0.0, 0.0, 6.0]], dtype=torch.float64)
+    s_x, s_z = float(cam.plane.sigma_at(far_x)[0]), float(cam.plane.sigma_at(far_z)[0])
+    free_x = float(free.plane.sigma_at(far_x)[0])
+    assert cam.plane.normal_cov is not None and free.plane.normal_cov is None
+    # σ 3° roll against the bodies' 8°: the combined σ about z is 2.8°, 0.29 m at 6 m (0.83 m at 8°)
+    assert s_x < 0.35 < 0.6 < s_z
+    assert s_x < 0.5 * free_x
+    assert abs(s_z - free_x) < 0.1 * free_x
+    # the plane moved to another origin keeps its per-direction σ
+    moved = cam.plane.shifted(np.array([1.0, 2.0, 3.0]))
+    assert torch.equal(moved.normal_cov, cam.plane.normal_cov)
+
+
 def test_an_estimated_plane_is_less_sure_of_its_height_far_from_the_feet_it_saw():
     rng = np.random.default_rng(1)
     est = GroundEstimator()
