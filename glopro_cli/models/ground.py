@@ -185,10 +185,12 @@ class GroundEstimator:
         self.plane: Plane | None = None
 
     def add_camera(self, R_WC: np.ndarray) -> None:
-        """The camera's orientation (3,3) in W at a frame: its x axis is level."""
+        """The camera's orientation (3,3) in W at a frame: its x axis is level (not kept where
+        the normal is known)."""
         x = np.asarray(R_WC, np.float64)[:3, 0]
-        if np.isfinite(x).all() and np.linalg.norm(x) > 0.5:
-            self.cam_x.append(x / max(np.linalg.norm(x), 1e-9))
+        norm = float(np.linalg.norm(x))
+        if self.cfg.up is None and np.isfinite(norm) and norm > 0.5:
+            self.cam_x.append(x / norm)
 
     def add(self, up_W: np.ndarray, foot_W: np.ndarray) -> None:
         """Observations of persons this frame: up axes (P,3) and lowest foot points (P,3) in W."""
@@ -256,9 +258,10 @@ class GroundEstimator:
         if not self.cam_x or roll <= 0:
             return None
         X = np.array(self.cam_x)
-        if math.sqrt(float(np.mean((X @ n) ** 2))) > math.sin(3 * roll):
+        S = X.T @ X / len(X)  # nᵀ S n = mean((xᵀn)²)
+        if math.sqrt(max(float(n @ S @ n), 0.0)) > math.sin(3 * roll):
             return None
-        return X.T @ X / len(X) / roll**2
+        return S / roll**2
 
     def _level(self, n: np.ndarray) -> np.ndarray:
         """The normal ``n`` (from the bodies or their feet) with the level cameras' evidence:

@@ -251,7 +251,7 @@ class Tracker:
             T_rel = np.array(T_WC, np.float64)
             T_rel[:3, 3] -= self.origin  # float64 before the cast: see __init__
             self.last_T = torch.as_tensor(T_rel, dtype=torch.float32)
-            if self.ground_estimator is not None:  # a level camera's rows lie in the floor's plane
+            if self.ground_estimator is not None:  # a level camera's rows lie in the floor's plane (auto)
                 self.ground_estimator.add_camera(T_rel[:3, :3])
         # without a camera pose the person is tracked in the camera frame, as if the camera had
         # not moved since the last pose

@@ -53,6 +53,8 @@ def test_a_known_up_direction_is_the_normal_and_only_the_height_is_estimated():
         est.add(ups, feet)
         free.add(ups, feet)
     np.testing.assert_allclose(est.plane.normal.numpy(), [0, 0, -1])
+    est.add_camera(np.eye(3))  # the camera's rows are not kept where the normal is known
+    assert not est.cam_x
     assert abs(est.plane.offset - (-1.4)) < 0.02
     assert abs(est.plane.normal_sigma - np.radians(GroundConfig().up_sigma_deg)) < 1e-12
     free_tilt = math.degrees(math.acos(float(free.plane.normal.numpy() @ [0, 0, -1])))
