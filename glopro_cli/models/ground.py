@@ -204,6 +204,7 @@ class GroundEstimator:
     def _fit(self) -> Plane:
         U, F = np.array(self.ups), np.array(self.feet)
         known = self.cfg.up is not None
+        S = self._camera_moment()
         if known:
             n = np.asarray(self.cfg.up, np.float64)
             n = n / np.linalg.norm(n)
@@ -216,7 +217,7 @@ class GroundEstimator:
                     n = U[keep].mean(0)
                     n /= np.linalg.norm(n)
         if not known:
-            n = self._level(n)
+            n = self._level(n, S)
         h = F @ n
         med = np.median(h)
         mad = 1.4826 * np.median(np.abs(h - med))
@@ -226,7 +227,7 @@ class GroundEstimator:
             w, V = np.linalg.eigh(C.T @ C / inl.sum())
             fit = V[:, 0] * np.sign(V[:, 0] @ n)
             if math.sqrt(max(w[1], 0)) > self.cfg.spread_for_fit and fit @ n > math.cos(math.radians(15)):
-                n = self._level(fit)
+                n = self._level(fit, S)
                 h = F @ n
                 med = np.median(h[inl])
                 mad = 1.4826 * np.median(np.abs(h[inl] - med))
@@ -239,7 +240,7 @@ class GroundEstimator:
             normal_sigma = max(spread / math.sqrt(n_eff), math.radians(self.cfg.min_normal_sigma_deg))
         centre = F[inl].mean(0)
         centre = centre - (centre @ n - med) * n  # onto the plane
-        cov = None if known else self._normal_cov(n, normal_sigma)
+        cov = None if known else self._normal_cov(n, normal_sigma, S)
         return Plane(
             torch.as_tensor(n, dtype=torch.float64),
             float(med),
@@ -249,38 +250,45 @@ class GroundEstimator:
             None if cov is None else torch.as_tensor(cov, dtype=torch.float64),
         )
 
-    def _camera_form(self, n: np.ndarray) -> np.ndarray | None:
-        """The level cameras' evidence on a normal n' as the quadratic form (3,3) of
-        mean((xᵀn')²) / σ_roll² over the cameras' x axes x seen so far; None without cameras,
-        or where they are not level: their x axes' RMS angle to the plane perpendicular to ``n``
-        beyond three σ_roll (a rolled mount: its rows say nothing about the floor)."""
-        roll = math.radians(self.cfg.camera_roll_sigma_deg)
-        if not self.cam_x or roll <= 0:
+    def _camera_moment(self) -> np.ndarray | None:
+        """S = mean(x xᵀ) (3,3) over the cameras' x axes seen so far (so nᵀ S n = mean((xᵀn)²)),
+        once per fit; None without cameras or with the roll prior off."""
+        if not self.cam_x or self.cfg.camera_roll_sigma_deg <= 0:
             return None
         X = np.array(self.cam_x)
-        S = X.T @ X / len(X)  # nᵀ S n = mean((xᵀn)²)
+        return X.T @ X / len(X)
+
+    def _camera_form(self, n: np.ndarray, S: np.ndarray | None) -> np.ndarray | None:
+        """The level cameras' evidence on a normal n' as the quadratic form (3,3) of
+        mean((xᵀn')²) / σ_roll², from their moment ``S`` (:meth:`_camera_moment`); None without
+        it, or where the cameras are not level: their x axes' RMS angle to the plane
+        perpendicular to ``n`` beyond three σ_roll (a rolled mount: its rows say nothing about
+        the floor)."""
+        if S is None:
+            return None
+        roll = math.radians(self.cfg.camera_roll_sigma_deg)
         if math.sqrt(max(float(n @ S @ n), 0.0)) > math.sin(3 * roll):
             return None
         return S / roll**2
 
-    def _level(self, n: np.ndarray) -> np.ndarray:
+    def _level(self, n: np.ndarray, S: np.ndarray | None) -> np.ndarray:
         """The normal ``n`` (from the bodies or their feet) with the level cameras' evidence:
         the unit vector n' minimising |n' − n|² / σ_n² + mean((xᵀn')²) / σ_roll² (σ_n:
         ``min_normal_sigma_deg``), the least eigenvector of the sum of the two quadratic forms;
         ``n`` itself where the cameras are not used (:meth:`_camera_form`)."""
-        M = self._camera_form(n)
+        M = self._camera_form(n, S)
         if M is None:
             return n
         A = M + (np.eye(3) - np.outer(n, n)) / math.radians(self.cfg.min_normal_sigma_deg) ** 2
         out = np.linalg.eigh(A)[1][:, 0]
         return out * np.sign(out @ n)
 
-    def _normal_cov(self, n: np.ndarray, sigma_n: float) -> np.ndarray | None:
+    def _normal_cov(self, n: np.ndarray, sigma_n: float, S: np.ndarray | None) -> np.ndarray | None:
         """The covariance (3,3) of the normal's error on its tangent plane, with the bodies' σ
         ``sigma_n`` and the level cameras' evidence: the inverse of the MAP objective's
         curvature on the unit sphere at ``n``, each direction's σ at least
         ``min_camera_normal_sigma_deg``. None where the cameras are not used."""
-        M = self._camera_form(n)
+        M = self._camera_form(n, S)
         if M is None:
             return None
         A = M + (np.eye(3) - np.outer(n, n)) / sigma_n**2
