@@ -437,6 +437,11 @@ def track_cmd(
         "up:AXIS (a gravity-aligned trajectory, e.g. up:y or up:z: the floor's normal is AXIS, its height is estimated), "
         "or a,b,c,d for the plane a x + b y + c z + d = 0 in the trajectory's world frame, normal up (e.g. 0,1,0,0).",
     ),
+    foot_lock: bool = typer.Option(
+        True,
+        "--foot-lock/--no-foot-lock",
+        help="Hold a standing foot still in the world on the written means (the legs' posture).",
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
     overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -462,6 +467,7 @@ def track_cmd(
         max_people=max_people,
         max_age=max_age,
         ground=ground,
+        foot_lock=foot_lock,
         resume=resume,
         overwrite=overwrite,
     )
@@ -665,6 +671,7 @@ def eval_cmd(
     tracks: Path | None = typer.Option(None, "--tracks", help="Evaluate this tracks file instead (with --gt)."),
     gt: Path | None = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
     ground: str = typer.Option(DEFAULT_GROUND, "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
+    foot_lock: bool = typer.Option(True, "--foot-lock/--no-foot-lock", help="As glopro track (with --boxes gt)."),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
     overwrite: bool = typer.Option(
         True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."
@@ -691,6 +698,7 @@ def eval_cmd(
             step=bar.step,
             cache_progress=bar.tasks,
             ground=ground,
+            foot_lock=foot_lock,
         )
         if not rows:
             raise GloProError("nothing was evaluated (no person with enough frames)")

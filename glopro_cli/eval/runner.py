@@ -55,18 +55,28 @@ def predict_sequence(
     obs: list[TrackObservations],
     crops: dict | None = None,
     ground: str = DEFAULT_GROUND,
+    foot_lock: bool = True,
 ) -> list[PersonPrediction]:
     """GloPro over one sequence with ground-truth association: the tracker of `glopro track`,
     fed each person's observations as detections that name their person (so association is
     given, every person is one track from its first observation), frame by frame.
     ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
-    counts as unobserved; ``ground`` as `glopro track --ground`. Returns one prediction per
+    counts as unobserved; ``ground`` as `glopro track --ground`, ``foot_lock`` as its
+    ``--foot-lock``. Returns one prediction per
     person, in the order of ``tracks``."""
     from ..options import parse_ground
     from ..tracking.tracker import Tracker, TrackerConfig, tracking_numerics
 
     N, P = tracks[0].n_frames, len(tracks)
-    cfg = TrackerConfig(min_hits=1, min_det_score=0.0, association="given", ground=parse_ground(ground))
+    from ..body.footlock import FootLockConfig
+
+    cfg = TrackerConfig(
+        min_hits=1,
+        min_det_score=0.0,
+        association="given",
+        ground=parse_ground(ground),
+        foot_lock=FootLockConfig(enabled=foot_lock),
+    )
     tracker = Tracker(model, body, tracks[0].intrinsics, cfg)
     rows: list[dict[int, BodyGaussian]] = [{} for _ in range(P)]
     observed = np.zeros((P, N), bool)
@@ -228,10 +238,11 @@ def evaluate_split(
     progress: Callable[[str], None] | None = None,
     gt_bodies: dict[str, BodyModel] | None = None,
     ground: str = DEFAULT_GROUND,
+    foot_lock: bool = True,
 ) -> list[dict]:
     """One row per sequence × person × variant (``None`` weights = the box baseline);
     ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT; ``ground``
-    as `glopro track --ground`."""
+    and ``foot_lock`` as `glopro track --ground` and ``--foot-lock``."""
     files = sequence_files(root, split)
     if not files:
         raise GloProError(f"no sequences under {root}/sequenceFiles/{split}")
@@ -263,7 +274,7 @@ def evaluate_split(
             if progress:
                 progress(f"{tracks[0].name} {name}")
             crops = crops_by_size[m.cfg.image.crop_size] if m.cfg.image.kind == "hmr" else None
-            preds[name] = predict_sequence(m, body, tracks, obs, crops, ground)
+            preds[name] = predict_sequence(m, body, tracks, obs, crops, ground, foot_lock)
         for i, track in enumerate(tracks):
             for name in variants:
                 if name in models:
@@ -466,6 +477,7 @@ def run_evaluation(
     step: Callable[[str], None] | None = None,
     cache_progress=None,
     ground: str = DEFAULT_GROUND,
+    foot_lock: bool = True,
 ) -> list[dict]:
     """`glopro eval`: a tracks file against its GT sequence (``tracks`` and ``gt``), or the
     split of a 3DPW-layout dataset with GT boxes (the tracker with given association) or with
@@ -487,4 +499,6 @@ def run_evaluation(
     from ..data.caches import ensure_observations
 
     ensure_observations(root, [split], "landmarks", progress=cache_progress)
-    return evaluate_split(root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies, ground=ground)
+    return evaluate_split(
+        root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies, ground=ground, foot_lock=foot_lock
+    )

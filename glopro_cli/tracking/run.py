@@ -56,6 +56,7 @@ class TrackOptions:
     max_age: int | None = None  # default: the filter's (models.filter.FilterConfig)
     min_hits: int = 3
     ground: str = DEFAULT_GROUND  # auto | off | up:AXIS | a,b,c,d (options.parse_ground)
+    foot_lock: bool = True  # standing feet held still in W on the emitted means (body.footlock)
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
@@ -286,11 +287,13 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
     if model.cfg.image.kind != opts.image_model:
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
     life = FilterConfig() if opts.max_age is None else FilterConfig(max_age=opts.max_age)
+    from ..body.footlock import FootLockConfig
     from ..options import parse_ground
 
-    tracker = Tracker(
-        model, body, K, TrackerConfig(filter=life, min_hits=opts.min_hits, ground=parse_ground(opts.ground)), origin=origin
+    cfg = TrackerConfig(
+        filter=life, min_hits=opts.min_hits, ground=parse_ground(opts.ground), foot_lock=FootLockConfig(enabled=opts.foot_lock)
     )
+    tracker = Tracker(model, body, K, cfg, origin=origin)
     meta = {
         "intrinsics": intrinsics_to_dict(K),
         "fps": fps,

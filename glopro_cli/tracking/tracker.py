@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
+from ..body.footlock import FootLock, FootLockConfig
 from ..body.joints import FOOT_IDS
 from ..body.lbs import joints45, pose_chain
 from ..body.model import BodyModel
@@ -106,6 +107,8 @@ class TrackerConfig:
     # stance feet triangulated from camera motion (models.stance): metric points that do not
     # carry the person's stature, measurements of its root in the world root filter
     stance: StanceConfig = field(default_factory=StanceConfig)
+    # planted feet on the emitted means (body.footlock): a foot in contact holds still in W
+    foot_lock: FootLockConfig = field(default_factory=FootLockConfig)
 
 
 @dataclass
@@ -139,6 +142,7 @@ class Track:
     emitted_logvar: torch.Tensor | None = None  # (1,85) the last emitted (calibrated) row's
     trail: list = field(default_factory=list)  # (frame, root in W (3,)) of the last emitted rows with a pose
     stance: FootTriangulator | None = None  # its still feet, measured by its root filter (models.stance)
+    feet: FootLock | None = None  # its planted feet on the emitted means (body.footlock)
 
 
 # the rows of the filter step's sole points (body.joints.FOOT_IDS) that the stance landmarks see
@@ -554,6 +558,7 @@ class Tracker:
             res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth, res.speed
         )
         t.emitted_logvar = res.posterior.logvar
+        res.posterior = self._plant_feet(t, res)
         if not t.confirmed:
             t.pending.append(res)
             if t.hits >= self.cfg.min_hits:
@@ -562,6 +567,19 @@ class Tracker:
             return []
         t.last_row = res.frame
         return [(t.id, res)]
+
+    def _plant_feet(self, t: Track, res: FrameResult) -> BodyGaussian:
+        """The emitted posterior with its mean's standing feet held still in W (body.footlock;
+        the variances as they are; an unobserved row keeps the last observed row's change). The
+        up axis: the ground's normal, else the camera's."""
+        if not self.cfg.foot_lock.enabled:
+            return res.posterior
+        if t.feet is None:
+            t.feet = FootLock(self.cfg.foot_lock)
+        plane = self._ground()
+        up = plane.normal.double().numpy() if plane is not None else -np.asarray(res.T_WC[:3, 1], np.float64)
+        mean = t.feet.apply(self.body, res.posterior.mean, res.T_WC, up, res.observed)
+        return BodyGaussian(mean, res.posterior.logvar)
 
     @staticmethod
     def _speed(t: Track, res: FrameResult) -> float:
@@ -617,6 +635,7 @@ class Tracker:
                     "emitted_logvar": t.emitted_logvar,
                     "trail": [(f, torch.as_tensor(x)) for f, x in t.trail],
                     "stance": None if t.stance is None else t.stance.state_dict(),
+                    "feet": None if t.feet is None else t.feet.state_dict(),
                 }
                 for t in self.tracks
             ],
@@ -660,18 +679,22 @@ class Tracker:
                 profile=None if t.get("profile") is None else Profile.from_state_dict(t["profile"]),
                 emitted_logvar=t.get("emitted_logvar"),
                 trail=[(int(f), x.numpy()) for f, x in t.get("trail", [])],
-                stance=self._stance_from(t.get("stance")),
+                stance=self._restored(FootTriangulator, self.cfg.stance, t.get("stance")),
+                feet=self._restored(FootLock, self.cfg.foot_lock, t.get("feet")),
             )
             for t in sd["tracks"]
         ]
         self.lost = [LostTrack.from_state_dict(d) for d in sd.get("lost", [])]
 
-    def _stance_from(self, d: dict | None) -> FootTriangulator | None:
+    @staticmethod
+    def _restored(kind, cfg, d: dict | None):
+        """A track's per-track helper (``kind(cfg)``: its stance runs, its foot locks) from its
+        state dict, or None where it had none."""
         if d is None:
             return None
-        f = FootTriangulator(self.cfg.stance)
-        f.load_state_dict(d)
-        return f
+        x = kind(cfg)
+        x.load_state_dict(d)
+        return x
 
     def flush_pending(self) -> None:
         """Drop rows of tracks that never got confirmed (end of video)."""
