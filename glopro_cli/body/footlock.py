@@ -29,7 +29,6 @@ import numpy as np
 import torch
 
 from ..geometry.rotations import quat_boxplus
-from .lbs import pose_chain
 from .model import BodyModel
 from .state import BodyState
 
@@ -85,10 +84,7 @@ class FootLock:
         if not observed:
             self.legs = [_Leg(), _Leg()]
             return _flexed(state, self.flexion)
-        chain = pose_chain(body, state.map(lambda a: a.detach().double()))
-        R_WC, c = np.asarray(T_WC[:3, :3], np.float64), np.asarray(T_WC[:3, 3], np.float64)
-        joints = chain.joints24[0].numpy() @ R_WC.T + c  # (24,3) in W
-        R_world = R_WC @ chain.R_world[0].numpy()  # (24,3,3) joint rotations in W
+        joints, R_world = _leg_chain(body, state, T_WC)
         up = np.asarray(up, np.float64) / np.linalg.norm(up)
         heights = np.array([joints[a] @ up for _, _, a in LEGS])
         self.flexion = np.zeros((2, 3))
@@ -147,17 +143,49 @@ class FootLock:
         self.flexion = np.asarray(d.get("flexion", np.zeros((2, 3))), np.float64)
 
 
+def _quat_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), xyzw."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def _leg_chain(body: BodyModel, state: BodyState, T_WC: np.ndarray) -> tuple[dict, dict]:
+    """World positions (3,) and rotations (3,3) of the pelvis and the legs' joints (by SMPL
+    index) of a batch-1 ``state``: the kinematic chain of ``body.lbs.pose_chain`` restricted
+    to the 7 joints the lock reads, in numpy (the whole chain in torch costs a millisecond a
+    row, more than the lock itself)."""
+    m = body.tensors(torch.float64)
+    betas = state.betas[0].detach().double().numpy()
+    J_rest = m["J_template"].numpy() + m["dJ_dbetas"].numpy() @ betas
+    R_WC, c = np.asarray(T_WC[:3, :3], np.float64), np.asarray(T_WC[:3, 3], np.float64)
+    quats = np.concatenate([state.q_CH.detach().double().numpy(), state.theta[0].detach().double().numpy()])
+    rot = _quat_matrix(quats)  # (24,3,3): the root, then θ
+    R = {0: R_WC @ rot[0]}
+    X = {0: R_WC @ state.r_CH[0].detach().double().numpy() + c}
+    for j in (1, 2, 4, 5, 7, 8):  # parents before children
+        p = int(body.parents[j])
+        R[j] = R[p] @ rot[j]
+        X[j] = X[p] + R[p] @ (J_rest[j] - J_rest[p])
+    return X, R
+
+
 def _flexed(state: BodyState, flexion: np.ndarray) -> BodyState:
     """``state`` with the legs' flexion changed by ``flexion`` (2,3) rad: Exp(δ x) ⊗ q for each
     hip, knee and ankle, the x component of its error state only."""
     if not flexion.any():
         return state
+    rows = [j - 1 for leg in LEGS for j in leg]  # hip, knee, ankle of the left leg, then the right
+    dphi = torch.zeros(len(rows), 3, dtype=torch.float64)
+    dphi[:, 0] = torch.as_tensor(flexion.reshape(-1))
     theta = state.theta.clone()
-    for (hip, knee, ankle), row in zip(LEGS, flexion):
-        for j, d in zip((hip, knee, ankle), row):
-            if d != 0.0:
-                dq = torch.tensor([[d, 0.0, 0.0]], dtype=torch.float64)
-                theta[0, j - 1] = quat_boxplus(theta[0, j - 1].double(), dq)[0].to(theta.dtype)
+    theta[0, rows] = quat_boxplus(theta[0, rows].double(), dphi).to(theta.dtype)
     return BodyState(state.betas, theta, state.r_CH, state.q_CH)
 
 
@@ -174,9 +202,14 @@ def _best_angle(axis: np.ndarray, M: np.ndarray) -> float:
     return float(np.arctan2((K * M).sum(), np.trace(M) - axis @ M @ axis))
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b of two 3-vectors (np.cross's axis handling costs more than the product here)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _signed_angle(a: np.ndarray, b: np.ndarray, axis: np.ndarray) -> float:
     """The angle about ``axis`` from ``a`` to ``b`` (both in the plane normal to it)."""
-    return float(np.arctan2(axis @ np.cross(a, b), a @ b))
+    return float(np.arctan2(axis @ _cross(a, b), a @ b))
 
 
 def flex_ik(H, K, A, T, hip_axis, knee_axis, max_angle: float = 0.6):
@@ -206,13 +239,16 @@ def flex_ik(H, K, A, T, hip_axis, knee_axis, max_angle: float = 0.6):
         return H + Rh @ (K - H) + Rh @ _rotation(v, x[1]) @ (A - K), Rh
 
     x, r_best = best.copy(), np.linalg.norm(T - ankle(best)[0])
-    for _ in range(10):
+    for _ in range(6):
         Ax, Rh = ankle(x)
         Kx = H + Rh @ (K - H)
-        J = np.stack([np.cross(u, Ax - H), np.cross(Rh @ v, Ax - Kx)], 1)  # (3,2)
+        J = np.stack([_cross(u, Ax - H), _cross(Rh @ v, Ax - Kx)], 1)  # (3,2)
         JtJ = J.T @ J
-        x = np.clip(x + np.linalg.solve(JtJ + 1e-6 * np.trace(JtJ) * np.eye(2), J.T @ (T - Ax)), -max_angle, max_angle)
+        step = np.linalg.solve(JtJ + 1e-6 * np.trace(JtJ) * np.eye(2), J.T @ (T - Ax))
+        x = np.clip(x + step, -max_angle, max_angle)
         r = np.linalg.norm(T - ankle(x)[0])
         if r < r_best:
             best, r_best = x.copy(), r
+        if np.abs(step).max() < 1e-6:  # rad: under a micrometre at the ankle
+            break
     return float(best[0]), float(best[1]), _rotation(u, best[0]) @ _rotation(v, best[1])

@@ -181,6 +181,11 @@ def _bench_models(model, body, repeats: int):
     out["propagate_joints45_ms_per_person"] = median_ms(lambda: propagate_joints(body, g.mean, g.var), repeats)
     out["propagate_mesh_ms_per_person"] = median_ms(lambda: propagate_vertices(body, g.mean, g.var), repeats)
     out["body_forward_mesh_ms"] = median_ms(lambda: skin(body, g.mean), repeats)
+    from ..body.footlock import FootLock
+
+    lock, up = FootLock(), -np.asarray(T_WC[0][:3, 1], np.float64)
+    # the same mean again and again: a foot that stands, so every call plants and solves the legs
+    out["foot_lock_ms_per_person"] = median_ms(lambda: lock.apply(body, g.mean, np.asarray(T_WC[0], np.float64), up), repeats)
     return out, d, g, T_WC
 
 

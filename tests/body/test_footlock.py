@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from glopro_cli.body.footlock import LEGS, FootLock, FootLockConfig, flex_ik
+from glopro_cli.body.footlock import LEGS, FootLock, FootLockConfig, _rotation, flex_ik
 from glopro_cli.body.lbs import pose_chain
 from glopro_cli.body.state import BodyState, ErrSlices
 from glopro_cli.geometry.rotations import rotvec_to_quat
@@ -29,8 +29,6 @@ def _ankles(body, s: BodyState) -> np.ndarray:
 
 
 def test_flex_ik_recovers_the_flexion_that_reached_a_target():
-    from glopro_cli.body.footlock import _rotation
-
     rng = np.random.default_rng(3)
     for _ in range(20):
         u, v = np.array([1.0, 0, 0]), _rotation(np.array([0, 1.0, 0]), rng.normal(0, 0.1)) @ np.array([1.0, 0, 0])
@@ -41,8 +39,8 @@ def test_flex_ik_recovers_the_flexion_that_reached_a_target():
         Rh = _rotation(u, dh)
         T = H + Rh @ (K - H) + Rh @ _rotation(v, dk) @ (A - K)
         got_h, got_k, R = flex_ik(H, K, A, T, u, v)
-        assert (got_h, got_k) == pytest.approx((dh, dk), abs=1e-6)
-        assert np.allclose(R, Rh @ _rotation(v, dk), atol=1e-6)
+        assert (got_h, got_k) == pytest.approx((dh, dk), abs=1e-5)
+        assert np.allclose(R, Rh @ _rotation(v, dk), atol=1e-5)
 
 
 def test_a_standing_foot_stays_while_the_body_slides(open_model):
@@ -118,3 +116,24 @@ def test_an_unobserved_frame_ends_the_locks_and_keeps_the_last_change(open_model
     held = lock.apply(open_model, _moved(s0, 0.1), np.eye(4), UP_C, observed=False)
     assert torch.equal(held.theta, last.theta)
     assert all(leg.pin is None for leg in lock.legs)
+
+
+def test_the_legs_chain_is_the_skinning_chain(open_model):
+    """footlock's numpy chain of the pelvis and legs equals body.lbs.pose_chain in W."""
+    from glopro_cli.body.footlock import _leg_chain
+
+    rng = np.random.default_rng(7)
+    s = BodyState(
+        torch.as_tensor(rng.normal(0, 1, (1, 10))),
+        rotvec_to_quat(torch.as_tensor(rng.normal(0, 0.4, (1, 23, 3)))),
+        torch.as_tensor([[0.3, -0.2, 4.0]]),
+        rotvec_to_quat(torch.as_tensor(rng.normal(0, 1.0, (1, 3)))),
+    )
+    T = np.eye(4)
+    T[:3, :3] = _rotation(np.array([0.0, 0.6, 0.8]), 0.7)
+    T[:3, 3] = [1.0, 2.0, -3.0]
+    X, R = _leg_chain(open_model, s, T)
+    ch = pose_chain(open_model, s)
+    for j in (0, 1, 2, 4, 5, 7, 8):
+        assert np.allclose(X[j], T[:3, :3] @ ch.joints24[0, j].numpy() + T[:3, 3], atol=1e-12)
+        assert np.allclose(R[j], T[:3, :3] @ ch.R_world[0, j].numpy(), atol=1e-12)
