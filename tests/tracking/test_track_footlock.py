@@ -83,3 +83,34 @@ def test_the_locks_survive_a_resume_exactly(standing):
     whole, resumed = _run(standing, True), _run(standing, True, split=23)
     for a, b in zip(whole, resumed):
         assert torch.equal(a.posterior.mean.theta, b.posterior.mean.theta)
+
+
+def test_track_records_the_lock_and_no_foot_lock_moves_only_the_legs(clip, tmp_path):
+    """`glopro track`'s TrackOptions.foot_lock reaches the tracker and the file's config, and
+    turning it off leaves every root, shape and variance as they were."""
+    import json
+
+    import h5py
+
+    from glopro_cli.io.hdf5_tracks import read_tracks
+    from glopro_cli.tracking.run import TrackOptions, run_track
+
+    def track(name, lock):
+        opts = TrackOptions(detections=str(clip / "dets.json"), foot_lock=lock)
+        out = tmp_path / name
+        run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
+        with h5py.File(out) as f:
+            cfg = json.loads(f.attrs["config"])
+        return read_tracks(out), cfg
+
+    (on, cfg_on), (off, cfg_off) = track("on.h5", True), track("off.h5", False)
+    assert cfg_on["tracker"]["foot_lock"]["enabled"] and not cfg_off["tracker"]["foot_lock"]["enabled"]
+    assert cfg_on["track"]["foot_lock"] and not cfg_off["track"]["foot_lock"]
+    assert on["tracks"].keys() == off["tracks"].keys()
+    moved = 0
+    for tid, a in on["tracks"].items():
+        b = off["tracks"][tid]
+        for key in ("camera/root", "camera/transl_var", "camera/body_pose_var", "camera/betas", "camera/global_orient"):
+            assert np.array_equal(a[key], b[key]), key
+        moved += int((np.abs(a["camera/body_pose"] - b["camera/body_pose"]) > 1e-6).any(-1).any(-1).sum())
+    assert moved > 0  # some rows had a planted foot
