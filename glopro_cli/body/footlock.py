@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..geometry.rotations import quat_boxplus
+from ..geometry.rotations import quat_boxplus, quat_to_rotmat
 from .model import BodyModel
 from .state import BodyState
 
@@ -143,19 +143,6 @@ class FootLock:
         self.flexion = np.asarray(d.get("flexion", np.zeros((2, 3))), np.float64)
 
 
-def _quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), xyzw."""
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
-
-
 def _leg_chain(body: BodyModel, state: BodyState, T_WC: np.ndarray) -> tuple[dict, dict]:
     """World positions (3,) and rotations (3,3) of the pelvis and the legs' joints (by SMPL
     index) of a batch-1 ``state``: the kinematic chain of ``body.lbs.pose_chain`` restricted
@@ -165,8 +152,8 @@ def _leg_chain(body: BodyModel, state: BodyState, T_WC: np.ndarray) -> tuple[dic
     betas = state.betas[0].detach().double().numpy()
     J_rest = m["J_template"].numpy() + m["dJ_dbetas"].numpy() @ betas
     R_WC, c = np.asarray(T_WC[:3, :3], np.float64), np.asarray(T_WC[:3, 3], np.float64)
-    quats = np.concatenate([state.q_CH.detach().double().numpy(), state.theta[0].detach().double().numpy()])
-    rot = _quat_matrix(quats)  # (24,3,3): the root, then θ
+    quats = torch.cat([state.q_CH, state.theta[0]]).detach().double()
+    rot = quat_to_rotmat(quats).numpy()  # (24,3,3): the root, then θ
     R = {0: R_WC @ rot[0]}
     X = {0: R_WC @ state.r_CH[0].detach().double().numpy() + c}
     for j in (1, 2, 4, 5, 7, 8):  # parents before children
@@ -189,22 +176,27 @@ def _flexed(state: BodyState, flexion: np.ndarray) -> BodyState:
     return BodyState(state.betas, theta, state.r_CH, state.q_CH)
 
 
+def _skew(v: np.ndarray) -> np.ndarray:
+    """[v]× of a 3-vector, in numpy (``geometry.rotations.skew`` is the torch one; the IK's few
+    3×3 products per step are cheaper without torch's call overhead)."""
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+
+
 def _rotation(axis: np.ndarray, angle: float) -> np.ndarray:
     """Rodrigues: the rotation by ``angle`` about the unit ``axis``."""
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    K = _skew(axis)
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def _best_angle(axis: np.ndarray, M: np.ndarray) -> float:
     """The angle φ whose rotation about the unit ``axis`` is nearest the rotation ``M``
     (maximises tr(R(axis, φ)ᵀ M))."""
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return float(np.arctan2((K * M).sum(), np.trace(M) - axis @ M @ axis))
+    return float(np.arctan2((_skew(axis) * M).sum(), np.trace(M) - axis @ M @ axis))
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a × b of two 3-vectors (np.cross's axis handling costs more than the product here)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    return _skew(a) @ b
 
 
 def _signed_angle(a: np.ndarray, b: np.ndarray, axis: np.ndarray) -> float:

@@ -61,15 +61,13 @@ def predict_sequence(
     fed each person's observations as detections that name their person (so association is
     given, every person is one track from its first observation), frame by frame.
     ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
-    counts as unobserved; ``ground`` as `glopro track --ground`, ``foot_lock`` as its
-    ``--foot-lock``. Returns one prediction per
-    person, in the order of ``tracks``."""
+    counts as unobserved; ``ground`` and ``foot_lock`` as `glopro track --ground` and
+    ``--foot-lock``. Returns one prediction per person, in the order of ``tracks``."""
+    from ..body.footlock import FootLockConfig
     from ..options import parse_ground
     from ..tracking.tracker import Tracker, TrackerConfig, tracking_numerics
 
     N, P = tracks[0].n_frames, len(tracks)
-    from ..body.footlock import FootLockConfig
-
     cfg = TrackerConfig(
         min_hits=1,
         min_det_score=0.0,
