@@ -442,6 +442,11 @@ def track_cmd(
         "--foot-lock/--no-foot-lock",
         help="Hold a standing foot still in the world on the written means (the legs' posture).",
     ),
+    smooth_orientation: bool = typer.Option(
+        True,
+        "--smooth-orientation/--no-smooth-orientation",
+        help="Filter the written means' body orientation in the world (causal, a lag of about two frames).",
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from OUT.partial."),
     overwrite: bool = OverwriteOpt,
     as_json: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -468,6 +473,7 @@ def track_cmd(
         max_age=max_age,
         ground=ground,
         foot_lock=foot_lock,
+        smooth_orientation=smooth_orientation,
         resume=resume,
         overwrite=overwrite,
     )
@@ -672,6 +678,9 @@ def eval_cmd(
     gt: Path | None = typer.Option(None, "--gt", help="The 3DPW-format sequence pickle for --tracks."),
     ground: str = typer.Option(DEFAULT_GROUND, "--ground", callback=_ground, help="As glopro track --ground (with --boxes gt)."),
     foot_lock: bool = typer.Option(True, "--foot-lock/--no-foot-lock", help="As glopro track (with --boxes gt)."),
+    smooth_orientation: bool = typer.Option(
+        True, "--smooth-orientation/--no-smooth-orientation", help="As glopro track (with --boxes gt)."
+    ),
     out: Path = typer.Option(Path("report"), "--out", "-o", help="Report folder."),
     overwrite: bool = typer.Option(
         True, "--overwrite/--no-overwrite", help="Write into a non-empty OUT (reports of the same names are replaced)."
@@ -699,6 +708,7 @@ def eval_cmd(
             cache_progress=bar.tasks,
             ground=ground,
             foot_lock=foot_lock,
+            smooth_orientation=smooth_orientation,
         )
         if not rows:
             raise GloProError("nothing was evaluated (no person with enough frames)")

@@ -56,14 +56,16 @@ def predict_sequence(
     crops: dict | None = None,
     ground: str = DEFAULT_GROUND,
     foot_lock: bool = True,
+    smooth_orientation: bool = True,
 ) -> list[PersonPrediction]:
     """GloPro over one sequence with ground-truth association: the tracker of `glopro track`,
     fed each person's observations as detections that name their person (so association is
     given, every person is one track from its first observation), frame by frame.
     ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
-    counts as unobserved; ``ground`` and ``foot_lock`` as `glopro track --ground` and
-    ``--foot-lock``. Returns one prediction per person, in the order of ``tracks``."""
+    counts as unobserved; ``ground``, ``foot_lock`` and ``smooth_orientation`` as `glopro
+    track --ground`, ``--foot-lock`` and ``--smooth-orientation``. Returns one prediction per person, in the order of ``tracks``."""
     from ..body.footlock import FootLockConfig
+    from ..body.smoothing import OrientationSmoothingConfig
     from ..options import parse_ground
     from ..tracking.tracker import Tracker, TrackerConfig, tracking_numerics
 
@@ -74,6 +76,7 @@ def predict_sequence(
         association="given",
         ground=parse_ground(ground),
         foot_lock=FootLockConfig(enabled=foot_lock),
+        orientation=OrientationSmoothingConfig(enabled=smooth_orientation),
     )
     tracker = Tracker(model, body, tracks[0].intrinsics, cfg)
     rows: list[dict[int, BodyGaussian]] = [{} for _ in range(P)]
@@ -237,10 +240,12 @@ def evaluate_split(
     gt_bodies: dict[str, BodyModel] | None = None,
     ground: str = DEFAULT_GROUND,
     foot_lock: bool = True,
+    smooth_orientation: bool = True,
 ) -> list[dict]:
     """One row per sequence × person × variant (``None`` weights = the box baseline);
-    ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT; ``ground``
-    and ``foot_lock`` as `glopro track --ground` and ``--foot-lock``."""
+    ``gt_bodies`` maps 3DPW genders ('m', 'f', 'n') to the body models of the GT; ``ground``,
+    ``foot_lock`` and ``smooth_orientation`` as `glopro track --ground`, ``--foot-lock`` and
+    ``--smooth-orientation``."""
     files = sequence_files(root, split)
     if not files:
         raise GloProError(f"no sequences under {root}/sequenceFiles/{split}")
@@ -272,7 +277,7 @@ def evaluate_split(
             if progress:
                 progress(f"{tracks[0].name} {name}")
             crops = crops_by_size[m.cfg.image.crop_size] if m.cfg.image.kind == "hmr" else None
-            preds[name] = predict_sequence(m, body, tracks, obs, crops, ground, foot_lock)
+            preds[name] = predict_sequence(m, body, tracks, obs, crops, ground, foot_lock, smooth_orientation)
         for i, track in enumerate(tracks):
             for name in variants:
                 if name in models:
@@ -476,6 +481,7 @@ def run_evaluation(
     cache_progress=None,
     ground: str = DEFAULT_GROUND,
     foot_lock: bool = True,
+    smooth_orientation: bool = True,
 ) -> list[dict]:
     """`glopro eval`: a tracks file against its GT sequence (``tracks`` and ``gt``), or the
     split of a 3DPW-layout dataset with GT boxes (the tracker with given association) or with
@@ -498,5 +504,14 @@ def run_evaluation(
 
     ensure_observations(root, [split], "landmarks", progress=cache_progress)
     return evaluate_split(
-        root, split, body, variants, "landmarks", progress=step, gt_bodies=gt_bodies, ground=ground, foot_lock=foot_lock
+        root,
+        split,
+        body,
+        variants,
+        "landmarks",
+        progress=step,
+        gt_bodies=gt_bodies,
+        ground=ground,
+        foot_lock=foot_lock,
+        smooth_orientation=smooth_orientation,
     )

@@ -57,6 +57,7 @@ class TrackOptions:
     min_hits: int = 3
     ground: str = DEFAULT_GROUND  # auto | off | up:AXIS | a,b,c,d (options.parse_ground)
     foot_lock: bool = True  # standing feet held still in W on the emitted means (body.footlock)
+    smooth_orientation: bool = True  # the emitted means' root orientation filtered in W (body.smoothing)
     resume: bool = False
     overwrite: bool = True  # replace an existing output (atomically, when the run succeeds)
     threads: int = TRACK_THREADS  # torch intra-op threads (see tracking.tracker)
@@ -288,10 +289,15 @@ def _open_run(video: Path, out: Path, intrinsics: Path, poses: Path | None, opts
         raise GloProError(f"these weights hold a '{model.cfg.image.kind}' image model, not '{opts.image_model}'", weights)
     life = FilterConfig() if opts.max_age is None else FilterConfig(max_age=opts.max_age)
     from ..body.footlock import FootLockConfig
+    from ..body.smoothing import OrientationSmoothingConfig
     from ..options import parse_ground
 
     cfg = TrackerConfig(
-        filter=life, min_hits=opts.min_hits, ground=parse_ground(opts.ground), foot_lock=FootLockConfig(enabled=opts.foot_lock)
+        filter=life,
+        min_hits=opts.min_hits,
+        ground=parse_ground(opts.ground),
+        foot_lock=FootLockConfig(enabled=opts.foot_lock),
+        orientation=OrientationSmoothingConfig(enabled=opts.smooth_orientation),
     )
     tracker = Tracker(model, body, K, cfg, origin=origin)
     meta = {

@@ -28,6 +28,7 @@ from ..body.footlock import FootLock, FootLockConfig
 from ..body.joints import FOOT_IDS
 from ..body.lbs import joints45, pose_chain
 from ..body.model import BodyModel
+from ..body.smoothing import OrientationSmoother, OrientationSmoothingConfig
 from ..body.state import ErrSlices
 from ..detect.crops import undistort_pixels
 from ..detect.nms import iou as box_iou
@@ -109,6 +110,8 @@ class TrackerConfig:
     stance: StanceConfig = field(default_factory=StanceConfig)
     # planted feet on the emitted means (body.footlock): a foot in contact holds still in W
     foot_lock: FootLockConfig = field(default_factory=FootLockConfig)
+    # the emitted means' root orientation filtered in W (body.smoothing), before the foot lock
+    orientation: OrientationSmoothingConfig = field(default_factory=OrientationSmoothingConfig)
 
 
 @dataclass
@@ -143,6 +146,7 @@ class Track:
     trail: list = field(default_factory=list)  # (frame, root in W (3,)) of the last emitted rows with a pose
     stance: FootTriangulator | None = None  # its still feet, measured by its root filter (models.stance)
     feet: FootLock | None = None  # its planted feet on the emitted means (body.footlock)
+    heading: OrientationSmoother | None = None  # its emitted root orientation, filtered in W (body.smoothing)
 
 
 # the rows of the filter step's sole points (body.joints.FOOT_IDS) that the stance landmarks see
@@ -558,7 +562,7 @@ class Tracker:
             res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth, res.speed
         )
         t.emitted_logvar = res.posterior.logvar
-        res.posterior = self._plant_feet(t, res)
+        res.posterior = self._plant_feet(t, self._smooth_orientation(t, res))
         if not t.confirmed:
             t.pending.append(res)
             if t.hits >= self.cfg.min_hits:
@@ -567,6 +571,16 @@ class Tracker:
             return []
         t.last_row = res.frame
         return [(t.id, res)]
+
+    def _smooth_orientation(self, t: Track, res: FrameResult) -> FrameResult:
+        """``res`` with its mean's root orientation filtered in W (body.smoothing; the
+        variances as they are)."""
+        if not self.cfg.orientation.enabled:
+            return res
+        if t.heading is None:
+            t.heading = OrientationSmoother(self.cfg.orientation)
+        res.posterior = BodyGaussian(t.heading.apply(res.posterior.mean, res.T_WC, res.observed), res.posterior.logvar)
+        return res
 
     def _plant_feet(self, t: Track, res: FrameResult) -> BodyGaussian:
         """The emitted posterior with its mean's standing feet held still in W (body.footlock;
@@ -636,6 +650,7 @@ class Tracker:
                     "trail": [(f, torch.as_tensor(x)) for f, x in t.trail],
                     "stance": None if t.stance is None else t.stance.state_dict(),
                     "feet": None if t.feet is None else t.feet.state_dict(),
+                    "heading": None if t.heading is None else t.heading.state_dict(),
                 }
                 for t in self.tracks
             ],
@@ -681,6 +696,7 @@ class Tracker:
                 trail=[(int(f), x.numpy()) for f, x in t.get("trail", [])],
                 stance=self._restored(FootTriangulator, self.cfg.stance, t.get("stance")),
                 feet=self._restored(FootLock, self.cfg.foot_lock, t.get("feet")),
+                heading=self._restored(OrientationSmoother, self.cfg.orientation, t.get("heading")),
             )
             for t in sd["tracks"]
         ]
