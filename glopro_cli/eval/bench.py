@@ -186,6 +186,12 @@ def _bench_models(model, body, repeats: int):
     lock, up = FootLock(), -np.asarray(T_WC[0][:3, 1], np.float64)
     # the same mean again and again: a foot that stands, so every call plants and solves the legs
     out["foot_lock_ms_per_person"] = median_ms(lambda: lock.apply(body, g.mean, np.asarray(T_WC[0], np.float64), up), repeats)
+    from ..body.smoothing import OrientationSmoother
+
+    heading = OrientationSmoother()
+    out["orientation_smoothing_ms_per_person"] = median_ms(
+        lambda: heading.apply(g.mean, np.asarray(T_WC[0], np.float64)), repeats
+    )
     return out, d, g, T_WC
 
 
