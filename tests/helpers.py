@@ -182,6 +182,23 @@ def track_clip(clip, out, *extra, **kw):
     return run_cli(*track_args(clip, out, *extra), **kw)
 
 
+def tracked_with(clip, out, **options) -> tuple[dict, dict]:
+    """``run_track`` on a test clip (its detections JSON) with these TrackOptions fields: the
+    tracks file read back, and the run's config from its attributes."""
+    import json
+
+    import h5py
+
+    from glopro_cli.io.hdf5_tracks import read_tracks
+    from glopro_cli.tracking.run import TrackOptions, run_track
+
+    opts = TrackOptions(detections=str(clip / "dets.json"), **options)
+    run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
+    with h5py.File(out) as f:
+        cfg = json.loads(f.attrs["config"])
+    return read_tracks(out), cfg
+
+
 def tiny_splits(root, splits, frames: int = 30) -> None:
     """Tiny one-person synthetic sequences under ``root``: ``splits`` [(split, seed, sequences)]."""
     from glopro_cli.body.model import load_body_model

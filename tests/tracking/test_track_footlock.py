@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from helpers import tracked_with
 
 from glopro_cli.body.footlock import LEGS, FootLockConfig
 from glopro_cli.body.lbs import joints45, pose_chain
@@ -88,22 +89,7 @@ def test_the_locks_survive_a_resume_exactly(standing):
 def test_track_records_the_lock_and_no_foot_lock_moves_only_the_legs(clip, tmp_path):
     """`glopro track`'s TrackOptions.foot_lock reaches the tracker and the file's config, and
     turning it off leaves every root, shape and variance as they were."""
-    import json
-
-    import h5py
-
-    from glopro_cli.io.hdf5_tracks import read_tracks
-    from glopro_cli.tracking.run import TrackOptions, run_track
-
-    def track(name, lock):
-        opts = TrackOptions(detections=str(clip / "dets.json"), foot_lock=lock)
-        out = tmp_path / name
-        run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
-        with h5py.File(out) as f:
-            cfg = json.loads(f.attrs["config"])
-        return read_tracks(out), cfg
-
-    (on, cfg_on), (off, cfg_off) = track("on.h5", True), track("off.h5", False)
+    (on, cfg_on), (off, cfg_off) = (tracked_with(clip, tmp_path / f"{x}.h5", foot_lock=x) for x in (True, False))
     assert cfg_on["tracker"]["foot_lock"]["enabled"] and not cfg_off["tracker"]["foot_lock"]["enabled"]
     assert cfg_on["track"]["foot_lock"] and not cfg_off["track"]["foot_lock"]
     assert on["tracks"].keys() == off["tracks"].keys()

@@ -3,26 +3,14 @@ and changes only the written root orientation: root, shape, posture and every va
 
 from __future__ import annotations
 
-import json
-
-import h5py
 import numpy as np
-
-from glopro_cli.io.hdf5_tracks import read_tracks
-from glopro_cli.tracking.run import TrackOptions, run_track
+from helpers import tracked_with
 
 
 def test_track_records_the_filter_and_it_moves_only_the_orientation(clip, tmp_path):
-    def track(name, smooth):
-        # the foot lock off: it reads the orientation, so with it on the legs would differ too
-        opts = TrackOptions(detections=str(clip / "dets.json"), foot_lock=False, smooth_orientation=smooth)
-        out = tmp_path / name
-        run_track(clip / "video.mp4", out, clip / "intrinsics.json", clip / "traj.txt", opts)
-        with h5py.File(out) as f:
-            cfg = json.loads(f.attrs["config"])
-        return read_tracks(out), cfg
-
-    (on, cfg_on), (off, cfg_off) = track("on.h5", True), track("off.h5", False)
+    # the foot lock off: it reads the orientation, so with it on the legs would differ too
+    on, cfg_on = tracked_with(clip, tmp_path / "on.h5", foot_lock=False, smooth_orientation=True)
+    off, cfg_off = tracked_with(clip, tmp_path / "off.h5", foot_lock=False, smooth_orientation=False)
     assert cfg_on["tracker"]["orientation"]["enabled"] and not cfg_off["tracker"]["orientation"]["enabled"]
     assert cfg_on["track"]["smooth_orientation"] and not cfg_off["track"]["smooth_orientation"]
     assert on["tracks"].keys() == off["tracks"].keys()
