@@ -63,7 +63,8 @@ def predict_sequence(
     given, every person is one track from its first observation), frame by frame.
     ``crops`` ((person, frame) -> RGB crop) feed the hmr image model; a frame without a crop
     counts as unobserved; ``ground``, ``foot_lock`` and ``smooth_orientation`` as `glopro
-    track --ground`, ``--foot-lock`` and ``--smooth-orientation``. Returns one prediction per person, in the order of ``tracks``."""
+    track --ground`, ``--foot-lock`` and ``--smooth-orientation``. Returns one prediction per
+    person, in the order of ``tracks``."""
     from ..body.footlock import FootLockConfig
     from ..body.smoothing import OrientationSmoothingConfig
     from ..options import parse_ground

@@ -562,7 +562,8 @@ class Tracker:
             res.posterior, t.filt.misses, t.hits, res.root_cov, t.emitted_logvar, self.cfg.filter.prediction_growth, res.speed
         )
         t.emitted_logvar = res.posterior.logvar
-        res.posterior = self._plant_feet(t, self._smooth_orientation(t, res))
+        res.posterior = self._smooth_orientation(t, res)
+        res.posterior = self._plant_feet(t, res)
         if not t.confirmed:
             t.pending.append(res)
             if t.hits >= self.cfg.min_hits:
@@ -572,15 +573,14 @@ class Tracker:
         t.last_row = res.frame
         return [(t.id, res)]
 
-    def _smooth_orientation(self, t: Track, res: FrameResult) -> FrameResult:
-        """``res`` with its mean's root orientation filtered in W (body.smoothing; the
-        variances as they are)."""
+    def _smooth_orientation(self, t: Track, res: FrameResult) -> BodyGaussian:
+        """The emitted posterior with its mean's root orientation filtered in W (body.smoothing;
+        the variances as they are; an unobserved row keeps the last written orientation)."""
         if not self.cfg.orientation.enabled:
-            return res
+            return res.posterior
         if t.heading is None:
             t.heading = OrientationSmoother(self.cfg.orientation)
-        res.posterior = BodyGaussian(t.heading.apply(res.posterior.mean, res.T_WC, res.observed), res.posterior.logvar)
-        return res
+        return BodyGaussian(t.heading.apply(res.posterior.mean, res.T_WC, res.observed), res.posterior.logvar)
 
     def _plant_feet(self, t: Track, res: FrameResult) -> BodyGaussian:
         """The emitted posterior with its mean's standing feet held still in W (body.footlock;
